@@ -134,19 +134,39 @@ def stage(
     timeout: Annotated[
         float | None, typer.Option(help="Give up waiting for inputs after this many seconds.")
     ] = None,
+    port: Annotated[
+        str | None,
+        typer.Option(
+            help="deploy: serial device or pyserial URL of the CM-700 (default: an emulator)."
+        ),
+    ] = None,
+    baud: Annotated[int | None, typer.Option(help="deploy: bus speed in bps.", min=1)] = None,
+    dry_run: Annotated[
+        bool,
+        typer.Option(
+            "--dry-run", help="deploy: print the plan and the first packets, open no port."
+        ),
+    ] = False,
 ) -> None:
     """Run one stage as this process: wait for its inputs, compute, publish, exit.
 
     Example, a second station computing a run hosted elsewhere:
     [bold]salamander stage ingest --run s3 --connect tcp/10.0.0.5:7447[/].
     With no endpoint it joins the hub of a [bold]salamander run[/] on this machine (tcp/127.0.0.1:7447).
+    Deploying a run's table to the robot:
+    [bold]salamander stage deploy --run s3 --port /dev/ttyUSB0 --baud 1000000[/].
     """
     from pipeline.config import load_config
     from pipeline.orchestrator import new_run_id
     from pipeline.stage import run_stage, serve_stage
 
     spec = graph.load(name)
-    cfg = load_config(config, tuple(set_ or ()))
+    chosen = {"port": port, "baud": baud, "dry_run": dry_run or None}
+    deploy = {key: value for key, value in chosen.items() if value is not None}
+    if deploy and name != "deploy":
+        flags = ", ".join("--" + key.replace("_", "-") for key in deploy)
+        raise ConfigError("command line", flags, f"only the deploy stage takes {flags}")
+    cfg = load_config(config, tuple(set_ or ()), extra={"deploy": deploy} if deploy else None)
     params = getattr(cfg, name)
     bus = _bus(cfg, listen, connect, joining=True)
     who = station or zbus.station_name()

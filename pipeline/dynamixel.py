@@ -24,6 +24,8 @@ The client is not thread-safe: one :class:`DynamixelBus` per port and thread.
 
 from __future__ import annotations
 
+import io
+import select
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -123,7 +125,7 @@ class DynamixelError(PipelineError):
 
 
 class PortError(DynamixelError):
-    """The serial port (device path or pyserial URL) cannot be opened.
+    """The serial port (device path or pyserial URL) cannot be opened, or failed in use.
 
     Attributes:
         port: The device path or URL.
@@ -482,30 +484,28 @@ def bus_limit_hz(
     baud: float,
     return_delay_us: float,
     *,
-    with_feedback: bool = False,
+    reads: int = 0,
     feedback_size: int = rx28.FEEDBACK_SIZE,
 ) -> float:
     """Highest control-loop rate the bus allows [Hz], from the packet sizes alone.
 
     One cycle is one SYNC_WRITE of 2-byte goal positions to ``n_servos``
-    (8 + 3 n bytes) and, ``with_feedback``, one READ_DATA round trip per
-    servo: an 8-byte request, the return delay, a (6 + ``feedback_size``)-byte
-    status. No host latency is counted: this is the wire's limit.
+    (8 + 3 n bytes) and ``reads`` READ_DATA round trips: each an 8-byte
+    request, the return delay, a (6 + ``feedback_size``)-byte status. No
+    host latency is counted: this is the wire's limit.
 
     Args:
-        n_servos: Servos on the bus.
+        n_servos: Servos the SYNC_WRITE addresses.
         baud: Bus speed [bps].
         return_delay_us: Every servo's return delay time [us] (2 us per unit).
-        with_feedback: Read each servo's feedback block every cycle.
+        reads: Feedback reads per cycle (``n_servos``: every servo every cycle).
         feedback_size: Bytes read per servo (the RX-28 feedback block, 11).
     """
-    cycle_s = packet_time_s(sync_write_bytes(n_servos, 2), baud)
-    if with_feedback:
-        read_request = OVERHEAD_BYTES + 2
-        read_reply = OVERHEAD_BYTES + feedback_size
-        cycle_s += n_servos * (
-            packet_time_s(read_request + read_reply, baud) + return_delay_us * 1e-6
-        )
+    read_request = OVERHEAD_BYTES + 2
+    read_reply = OVERHEAD_BYTES + feedback_size
+    cycle_s = packet_time_s(sync_write_bytes(n_servos, 2), baud) + reads * (
+        packet_time_s(read_request + read_reply, baud) + return_delay_us * 1e-6
+    )
     return 1.0 / cycle_s
 
 
@@ -631,6 +631,10 @@ class DynamixelBus:
             self._port = serial.serial_for_url(port, baudrate=baud, timeout=0)
         except (serial.SerialException, ValueError) as exc:
             raise PortError(port, str(exc)) from None
+        try:
+            self._fd: int | None = self._port.fileno()
+        except (AttributeError, io.UnsupportedOperation):
+            self._fd = None  # a URL port (loop://, socket://): wait with pyserial's timeout
         self.url = port
         self.baud = baud
         self.margin_s = margin_s
@@ -780,9 +784,28 @@ class DynamixelBus:
             self._delays.move(servo_id, new_id)
 
     def _send(self, packet: bytes) -> None:
-        self._port.reset_input_buffer()
-        self._port.write(packet)
-        self._port.flush()
+        # No flush (tcdrain): the reply deadline already counts the request's wire time.
+        try:
+            self._port.reset_input_buffer()
+            self._port.write(packet)
+        except (serial.SerialException, OSError) as exc:
+            raise PortError(self.url, f"writing failed: {exc}") from None
+
+    def _receive(self, wanted: int, remaining_s: float) -> bytes:
+        """Up to ``wanted`` bytes, waiting at most ``remaining_s`` [s] for the first.
+
+        On a device port this waits in ``select`` on its descriptor: setting
+        pyserial's ``timeout`` instead would reconfigure the port (a
+        ``tcsetattr``) on every read, which costs more than the bytes' wire time.
+        """
+        try:
+            if self._fd is None:
+                self._port.timeout = remaining_s
+                return bytes(self._port.read(wanted))
+            ready, _, _ = select.select([self._fd], [], [], remaining_s)
+            return bytes(self._port.read(wanted)) if ready else b""
+        except (serial.SerialException, OSError) as exc:
+            raise PortError(self.url, f"reading failed: {exc}") from None
 
     def _request(self, packet: bytes, servo_id: int, what: str, reply_params: int) -> StatusPacket:
         """Send ``packet`` and wait for servo ``servo_id``'s status with ``reply_params``
@@ -809,8 +832,7 @@ class DynamixelBus:
                 raise BusTimeout(
                     servo_id, what, timeout_s=timeout, baud=self.baud, received=bytes(received)
                 )
-            self._port.timeout = remaining
-            chunk = self._port.read(max(1, reply_len - parser.buffered))
+            chunk = self._receive(max(1, reply_len - parser.buffered), remaining)
             received += chunk
             parser.feed(chunk)
 

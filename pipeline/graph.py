@@ -19,6 +19,7 @@ STAGE_MODULES: dict[str, str] = {
     "optimize": "stages.optimize",
     "ik": "stages.ik",
     "simulate": "stages.simulate",
+    "deploy": "stages.deploy",
 }
 
 

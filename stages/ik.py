@@ -134,7 +134,7 @@ from schemas.base import Payload
 from schemas.kinematics import Kinematics
 from schemas.landmarks import SIDES, Side, spine_landmarks
 from schemas.optimize import SpineOptimization
-from schemas.robot import IkResult, LookupTable, Smoothing, table_csv
+from schemas.robot import IkResult, LookupTable, Smoothing, table_c_header, table_csv
 from schemas.skeleton import Skeleton3D
 from stages.analyze import (
     UP,
@@ -717,6 +717,34 @@ def modulate(table_deg: np.ndarray, *, backward: bool = False, turn_deg: float =
     return out
 
 
+def joint_range_deg(
+    config: RobotConfig, names: Sequence[str] = JOINT_NAMES
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each joint's commandable range: its limits within the servo's 300 degrees.
+
+    Returns:
+        ((J,) lowest, (J,) highest joint angle [deg]).
+    """
+    joints = [config.joint(name) for name in names]
+    zero = np.array([j.zero_offset_deg for j in joints])
+    sign = np.array([j.direction for j in joints], dtype=float)
+    # The servo's own range, as joint angles (direction -1 swaps its ends).
+    ends = np.stack([-CENTRE_UNITS, MAX_UNITS - CENTRE_UNITS]) / UNITS_PER_DEG
+    low = np.maximum([j.min_deg for j in joints], zero + np.minimum(sign * ends[0], sign * ends[1]))
+    high = np.minimum(
+        [j.max_deg for j in joints], zero + np.maximum(sign * ends[0], sign * ends[1])
+    )
+    return low, high
+
+
+def _units(angles_deg: np.ndarray, config: RobotConfig, names: Sequence[str]) -> np.ndarray:
+    """``512 + direction * (angle - zero_offset) * 1023 / 300``, rounded, in 0..1023."""
+    zero = np.array([config.joint(name).zero_offset_deg for name in names])
+    sign = np.array([config.joint(name).direction for name in names], dtype=float)
+    units = np.rint(CENTRE_UNITS + sign * (angles_deg - zero) * UNITS_PER_DEG).astype(np.int64)
+    return np.clip(units, 0, MAX_UNITS)
+
+
 def to_servo_units(
     angles_deg: np.ndarray, config: RobotConfig, names: Sequence[str] = JOINT_NAMES
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -733,19 +761,17 @@ def to_servo_units(
         ((P, J) int64 units in 0..1023, (P, J) [deg] the clipped angles,
         (P, J) bool where an angle was clipped).
     """
-    joints = [config.joint(name) for name in names]
-    zero = np.array([j.zero_offset_deg for j in joints])
-    sign = np.array([j.direction for j in joints], dtype=float)
-    # The servo's own range, as joint angles (direction -1 swaps its ends).
-    ends = np.stack([-CENTRE_UNITS, MAX_UNITS - CENTRE_UNITS]) / UNITS_PER_DEG
-    low = np.maximum([j.min_deg for j in joints], zero + np.minimum(sign * ends[0], sign * ends[1]))
-    high = np.minimum(
-        [j.max_deg for j in joints], zero + np.maximum(sign * ends[0], sign * ends[1])
-    )
+    low, high = joint_range_deg(config, names)
     clipped_deg = np.clip(angles_deg, low, high)
     clipped = clipped_deg != angles_deg
-    units = np.rint(CENTRE_UNITS + sign * (clipped_deg - zero) * UNITS_PER_DEG).astype(np.int64)
-    return np.clip(units, 0, MAX_UNITS), clipped_deg, clipped
+    return _units(clipped_deg, config, names), clipped_deg, clipped
+
+
+def limit_units(config: RobotConfig, names: Sequence[str] = JOINT_NAMES) -> np.ndarray:
+    """(J, 2) each servo's CW and CCW angle limits [units]: its joint range, in servo units."""
+    low, high = joint_range_deg(config, names)
+    ends = _units(np.stack([low, high]), config, names).T
+    return np.sort(ends, axis=1)
 
 
 def _table(
@@ -785,6 +811,7 @@ def _table(
         ids=np.array([s.id for s in SERVOS], dtype=np.int64),
         angles_deg=angles,
         units=units,
+        limit_units=limit_units(config),
         clipped_joints=tuple(name for name, f in zip(JOINT_NAMES, fraction, strict=True) if f > 0),
         clipped_fraction=fraction,
         smoothing=params.smoothing,
@@ -1005,6 +1032,7 @@ def _report(artifacts: Mapping[str, Payload]) -> Section:
     for table in tables:
         files.append((f"{table.source}_deg.csv", table_csv(table).encode()))
         files.append((f"{table.source}_units.csv", table_csv(table, units=True).encode()))
+        files.append((f"{table.source}.h", table_c_header(table).encode()))
     walking = [t for t in tables if t.gait == "walking"]
     for table in walking[:1] + [t for t in walking if t.source == "karakasiliotis"][:1]:
         pct = np.arange(table.n_frames) / table.n_frames * 100

@@ -150,9 +150,9 @@ def test_bus_limit_by_hand() -> None:
     # 86 bytes x 10 bits at 1 Mbps = 0.86 ms
     assert dxl.bus_limit_hz(26, 1_000_000, 0.0) == pytest.approx(1 / 0.86e-3)
     # + 26 x (250 us on the wire + 500 us return delay) = 20.36 ms
-    assert dxl.bus_limit_hz(26, 1_000_000, 500.0, with_feedback=True) == pytest.approx(1 / 20.36e-3)
+    assert dxl.bus_limit_hz(26, 1_000_000, 500.0, reads=26) == pytest.approx(1 / 20.36e-3)
     # 57600 bps: (86 + 26 x 25) bytes x 10 bits = 7360 bits, return delay 0
-    assert dxl.bus_limit_hz(26, 57_600, 0.0, with_feedback=True) == pytest.approx(57_600 / 7360)
+    assert dxl.bus_limit_hz(26, 57_600, 0.0, reads=26) == pytest.approx(57_600 / 7360)
 
 
 def test_client_writes_the_manual_sync_write_over_a_url() -> None:

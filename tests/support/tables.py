@@ -1,0 +1,42 @@
+"""A small lookup table made by hand: every servo swings on a sine around its zero."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from models.robot import JOINT_NAMES, SERVOS, RobotConfig
+from schemas.robot import LookupTable
+from stages.ik import limit_units
+
+
+def sine_table(
+    *, n_rows: int = 50, frequency_hz: float = 1.0, amplitude_units: int = 60, source: str = "W01"
+) -> LookupTable:
+    """(n_rows, 26) goals: 512 ± ``amplitude_units`` (elbow and knee around their 90-degree zero)."""
+    config = RobotConfig()
+    limits = limit_units(config)
+    phase = 2 * np.pi * np.arange(n_rows) / n_rows
+    offsets = np.arange(len(JOINT_NAMES)) * 0.3
+    units = np.rint(512 + amplitude_units * np.sin(phase[:, None] + offsets)).astype(np.int64)
+    units = np.clip(units, limits[:, 0], limits[:, 1])
+    zero = np.array([config.joint(name).zero_offset_deg for name in JOINT_NAMES])
+    return LookupTable(
+        source=source,
+        gait="walking",
+        frequency_hz=frequency_hz,
+        backward=False,
+        turn_deg=0.0,
+        n_frames=n_rows,
+        times_s=np.arange(n_rows) / (n_rows * frequency_hz),
+        joint_names=JOINT_NAMES,
+        joint_positions=tuple(np.linspace(0.05, 0.6, 10)),
+        ids=np.array([s.id for s in SERVOS], dtype=np.int64),
+        angles_deg=zero + (units - 512) * 300 / 1023,
+        units=units,
+        limit_units=limits,
+        clipped_joints=(),
+        clipped_fraction=np.zeros(len(JOINT_NAMES)),
+        smoothing="periodic",
+        smoothing_rms_deg=np.zeros(len(JOINT_NAMES)),
+        cycles=1,
+    )

@@ -1,0 +1,213 @@
+"""deploy: goals from the table, the set-up packets, streaming to the CM-700 emulator, every fault."""
+
+from __future__ import annotations
+
+import subprocess
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from support.tables import sine_table
+
+from models.cm700 import Cm700Emulator, Faults
+from pipeline.dynamixel import DynamixelBus, ErrorFlags, parse_packet
+from schemas.deploy import READ_OK, READ_TIMEOUT, DeployResult, ServoFeedback
+from schemas.robot import table_c_header
+from stages import deploy as dp
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def test_goals_interpolate_around_the_cycle() -> None:
+    """Half-way rows are the mean of their neighbours; row P is row 0 again; rows wrap."""
+    units = np.array([[100, 200], [300, 600], [500, 1000]])
+    goals = dp.goal_units_at(units, np.array([0.0, 0.5, 1.0, 2.5, 3.0, 7.25]))
+    assert goals.tolist() == [
+        [100, 200],
+        [200, 400],
+        [300, 600],
+        [300, 600],
+        [100, 200],
+        [350, 700],
+    ]
+
+
+def test_approach_speed_arrives_in_time() -> None:
+    """A 300-unit move in 3 s: 88.0 deg / 3 s = 4.89 rpm = 44.03 units of 0.111 rpm, rounded up
+    to arrive in time; never 0 (no speed control)."""
+    speeds = dp.approach_speed_units(np.array([212.0, 512.0]), np.array([512, 512]), 3.0)
+    assert speeds.tolist() == [45, 1]
+
+
+def test_setup_writes_the_plan() -> None:
+    """Return delay and angle limits in one write from 5, the status return level last."""
+    table = sine_table()
+    plan = dp.make_plan(table, "ab" * 32, dp.DeployParams(return_delay_us=100))
+    writes = dp.setup_writes(plan)
+    assert len(writes) == 5 * 26
+    servo, address, data = writes[0]
+    cw, ccw = (int(v) for v in table.limit_units[0])
+    assert (servo, address) == (0, 5)
+    assert data == bytes([50]) + cw.to_bytes(2, "little") + ccw.to_bytes(2, "little")
+    assert writes[4][1:] == (16, bytes([2]))
+    assert writes[2][1:] == (28, bytes([4, 4]))  # the compliance slope simulate assumes
+    # The plan's first packets parse as the instructions they claim to be.
+    packets = [parse_packet(bytes.fromhex(h), "instruction") for h in plan.first_packets_hex]
+    assert [p.name for p in packets][:2] == ["PING", "WRITE_DATA"]
+    assert packets[-2].name == "SYNC_WRITE" and packets[-1].name == "READ_DATA"
+    assert plan.bus_limit_hz == pytest.approx(1 / (86e-6 * 10 + 26 * (250e-6 + 100e-6)))
+
+
+def test_dry_run_text_names_every_servo_and_packet() -> None:
+    plan = dp.make_plan(sine_table(), "ab" * 32, dp.DeployParams())
+    text = dp.describe_plan(plan)
+    assert "right_knee" in text and "ff ff 00 02 01 fc" in text  # PING of servo 0
+    assert "wire limit 135.9 ticks/s" in text
+
+
+def test_c_header_compiles_and_holds_the_table(tmp_path) -> None:
+    """The header compiles (C99, -Wall -Werror) and a program reads back the table's corners."""
+    table = sine_table()
+    (tmp_path / "table.h").write_text(table_c_header(table))
+    (tmp_path / "main.c").write_text(
+        '#include <stdio.h>\n#include "table.h"\nint main(void) {\n'
+        '  printf("%d %d %d %d\\n", SALAMANDER_W01_ROWS, SALAMANDER_W01_SERVOS,\n'
+        "         salamander_w01_table[0][0], salamander_w01_table[SALAMANDER_W01_ROWS - 1][25]);\n"
+        "  return salamander_w01_ids[25] == 25 ? 0 : 1;\n}\n"
+    )
+    subprocess.run(
+        ["cc", "-std=c99", "-Wall", "-Werror", "-o", str(tmp_path / "t"), str(tmp_path / "main.c")],
+        check=True,
+    )
+    out = subprocess.run([str(tmp_path / "t")], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["50", "26", str(table.units[0, 0]), str(table.units[-1, 25])]
+
+
+@pytest.fixture
+def emulated() -> Iterator[callable]:
+    """An emulator (in this process) and a bus on it; call with the faults wanted."""
+    made: list[tuple[Cm700Emulator, DynamixelBus]] = []
+
+    def make(faults: Faults | None = None) -> tuple[Cm700Emulator, DynamixelBus]:
+        emulator = Cm700Emulator(26, faults=faults)
+        bus = DynamixelBus(emulator.start())
+        made.append((emulator, bus))
+        return emulator, bus
+
+    yield make
+    for emulator, bus in made:
+        bus.close()
+        emulator.stop()
+
+
+def _deploy(bus: DynamixelBus, **params) -> list[ServoFeedback | DeployResult]:
+    table = sine_table()
+    settings = {"cycles": 1, "approach_s": 0.3, "chunk_s": 0.3, **params}
+    plan = dp.make_plan(table, "ab" * 32, dp.DeployParams(**settings))
+    dp.check_servos(bus, list(range(26)), plan.joint_names)
+    dp.configure(bus, plan)
+    dp.approach(bus, plan, dp.goal_units_at(table.units, np.zeros(1))[0])
+    return list(dp.stream(bus, table, plan, chunk_s=settings["chunk_s"]))
+
+
+def test_stream_follows_the_table(emulated) -> None:
+    """One cycle at 50 ticks/s: every tick recorded, every servo read, feedback near the goal."""
+    _, bus = emulated()
+    out = _deploy(bus)
+    result = out[-1]
+    assert isinstance(result, DeployResult) and result.stop_reason == "completed"
+    chunks = [c for c in out if isinstance(c, ServoFeedback)]
+    ticks = np.concatenate([c.tick for c in chunks])
+    assert ticks.tolist() == list(range(result.ticks)) and 45 <= result.ticks <= 55
+    status = np.concatenate([c.read_status for c in chunks])
+    assert (status == READ_OK).all()
+    goals = np.concatenate([c.goal_units for c in chunks])
+    position = np.concatenate([c.position_units for c in chunks])
+    # The emulated servo is at most one tick behind its goal (a 20 ms step of a 1 Hz sine).
+    assert np.abs(position[1:] - goals[:-1]).max() <= 2 * 60 * 2 * np.pi / 50 + 2
+    assert result.torque_after == "hold" and result.cycles_completed == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(
+    ("faults", "message"),
+    [
+        (Faults(missing=frozenset({3, 7})), "servos 3 (spine_03), 7 (spine_07) do not answer"),
+        (Faults(wrong_model=frozenset({5})), "not RX-28 (model 28): 5 (spine_05) is model 64"),
+        (Faults(corrupt=frozenset({2})), "corrupted answers from 2 (spine_02)"),
+        (Faults(drop=frozenset({9})), "servos 9 (spine_09) do not answer"),
+        (Faults(overheating=frozenset({4})), "servo 4 (spine_04) reports overheating"),
+    ],
+)
+def test_faults_before_streaming_are_named(emulated, faults: Faults, message: str) -> None:
+    """Each emulator fault that shows before streaming stops deploy with the servo named."""
+    _, bus = emulated(faults)
+    with pytest.raises(dp.DeployError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        _deploy(bus)
+
+
+def test_stalled_servo_stops_the_approach(emulated) -> None:
+    """A blocked joint (overload fault) raises the overload bit while moving to the first row."""
+    _, bus = emulated(Faults(overloaded=frozenset({12})))
+    with pytest.raises(dp.DeployError, match=r"servo 12 \(left_shoulder_roll\) reports overload"):
+        _deploy(bus, approach_s=1.2)
+
+
+def test_lost_replies_mid_stream_are_tolerated(emulated) -> None:
+    """A few dropped replies (set-up retries them) are recorded as timeouts; the run completes."""
+    _, bus = emulated(Faults(drop_probability=0.003, seed=1))
+    out = _deploy(bus)
+    result = out[-1]
+    assert result.stop_reason == "completed" and result.timeouts >= 1
+    status = np.concatenate([c.read_status for c in out[:-1]])
+    assert (status == READ_TIMEOUT).sum() == result.timeouts
+
+
+def _streaming(emulator: Cm700Emulator, bus: DynamixelBus, cycles: int = 2):
+    table = sine_table()
+    plan = dp.make_plan(table, "ab" * 32, dp.DeployParams(cycles=cycles, approach_s=0.3))
+    dp.check_servos(bus, list(range(26)), plan.joint_names)
+    dp.configure(bus, plan)
+    dp.approach(bus, plan, dp.goal_units_at(table.units, np.zeros(1))[0])
+    return dp.stream(bus, table, plan, chunk_s=0.2)
+
+
+def _until_stopped(items, at_chunk: int, fault) -> list[ServoFeedback | DeployResult]:
+    out = []
+    with pytest.raises(dp.DeployStopped) as stopped:
+        for k, item in enumerate(items):
+            out.append(item)
+            if k == at_chunk:
+                fault()
+    out.append(stopped.value)
+    return out
+
+
+def test_servo_unplugged_mid_stream_stops_and_keeps_every_tick(emulated) -> None:
+    """Servo 8 leaves the bus mid-stream: 3 reads unanswered, deploy stops naming it."""
+    emulator, bus = emulated()
+    out = _until_stopped(_streaming(emulator, bus), 1, lambda: emulator.servos.pop(8))
+    error, result = out[-1], out[-2]
+    assert "servo 8 (spine_08): no answer to 3 feedback reads in a row" in str(error)
+    assert isinstance(result, DeployResult) and result.stop_reason == "bus"
+    chunks = [c for c in out if isinstance(c, ServoFeedback)]
+    assert np.concatenate([c.tick for c in chunks]).tolist() == list(range(result.ticks))
+    assert (np.concatenate([c.read_status for c in chunks])[:, 8] == READ_TIMEOUT).sum() == 3
+
+
+def test_error_bit_mid_stream_stops_and_keeps_every_tick(emulated) -> None:
+    """A servo overheating mid-stream: deploy stops, says which and why, every tick is yielded."""
+    emulator, bus = emulated()
+
+    def overheat() -> None:
+        servo = emulator.servo(6)
+        servo.temperature_c, servo.extra_heat_w = 95.0, 20.0
+
+    out = _until_stopped(_streaming(emulator, bus), 1, overheat)
+    error, result = out[-1], out[-2]
+    assert "servo 6 (spine_06) reports overheating" in str(error)
+    assert isinstance(result, DeployResult) and result.stop_reason == "servo error"
+    chunks = [c for c in out if isinstance(c, ServoFeedback)]
+    assert np.concatenate([c.tick for c in chunks]).tolist() == list(range(result.ticks))
+    bits = np.concatenate([c.error_bits for c in chunks])
+    assert bits[-1, 6] & ErrorFlags.OVERHEATING
+    assert 0 < result.cycles_completed < 2
