@@ -363,8 +363,14 @@ def report(
     Example: [bold]salamander report 20261214-101500-ab12[/] or
     [bold]salamander report runs/a/recording.mcap[/].
     """
-    from pipeline.errors import RecordingError
     from pipeline.report import build_report
+
+    out.print(f"report: {build_report(_recording_path(run, runs_dir))}")
+
+
+def _recording_path(run: str, runs_dir: Path) -> Path:
+    """The recording of a run id (in ``runs_dir``), a run folder or an .mcap file."""
+    from pipeline.errors import RecordingError
 
     path = Path(run)
     if path.is_dir():
@@ -375,7 +381,92 @@ def report(
         raise RecordingError(
             path, "no such recording", hint="give a run id, a run folder or an .mcap file"
         )
-    out.print(f"report: {build_report(path)}")
+    return path
+
+
+@app.command()
+def audit(
+    run: Annotated[
+        str, typer.Argument(help="A run id (in --runs-dir), a run folder or a recording.")
+    ],
+    runs_dir: Annotated[
+        Path, typer.Option(help="Parent folder of run folders.", file_okay=False)
+    ] = Path("runs"),
+    json_path: Annotated[
+        Path | None,
+        typer.Option(
+            "--json",
+            help="Where to write the audit as JSON (default: audit.json beside the recording).",
+        ),
+    ] = None,
+    stages: Annotated[
+        str | None,
+        typer.Option(
+            help="Re-run only these deterministic stages, e.g. ik,simulate (default: all)."
+        ),
+    ] = None,
+    rerun: Annotated[
+        bool, typer.Option("--rerun/--no-rerun", help="Re-run the deterministic stages.")
+    ] = True,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Audit a recording: servo feedback against the deployed table, and every deterministic
+    stage re-run on its recorded inputs with its hashes compared. Exit 1 when it fails.
+
+    Thresholds are the [replay] section of the config (e.g. --set replay.max_rms_deg=2).
+    Example: [bold]salamander audit runs/a[/] or [bold]salamander audit runs/a/recording.mcap --no-rerun[/].
+    """
+    import json
+
+    from pipeline import audit as au
+    from pipeline.config import load_config
+    from stages.replay import AuditFailed, audit_table, thresholds_of
+
+    path = _recording_path(run, runs_dir)
+    cfg = load_config(config, tuple(set_ or ()))
+    recorded = au.read_recording(path)
+    report = au.feedback_audit(recorded, thresholds_of(cfg.replay))  # type: ignore[attr-defined]
+    failures: list[str] = []
+    in_run = None
+    if report is None:
+        out.print("no deployment in this recording: feedback not audited")
+    else:
+        out.print(f"feedback of the deployment of '{report.table}':")
+        print(audit_table(report), end="", flush=True)
+        recorded_audit = recorded.of("replay").get(f"audit/{report.table}")
+        if recorded_audit is not None:
+            in_run = recorded_audit.verdict  # type: ignore[attr-defined]
+            same = "the same" if in_run == report.verdict else "a DIFFERENT"
+            out.print(f"the run's own audit gave {in_run}: {same} verdict")
+        if report.verdict == "fail":
+            failures.append("feedback: " + "; ".join(report.reasons))
+    reproductions = None
+    if rerun:
+        only = tuple(stages.split(",")) if stages else None
+        out.print("re-running the deterministic stages on their recorded inputs:")
+        reproductions = au.reproduce(recorded, only)
+        for r in reproductions:
+            differing = (
+                f" ({', '.join(r.differing[:4])}{', …' if len(r.differing) > 4 else ''})"
+                if r.differing
+                else ""
+            )
+            print(
+                f"  {r.stage:<10} {r.outcome:<11} {r.outputs:3d} artifacts  {r.seconds:6.1f} s"
+                f"{differing}{'  ' + r.detail if r.detail else ''}",
+                flush=True,
+            )
+        bad = [r.stage for r in reproductions if r.outcome != "reproduced"]
+        if bad:
+            failures.append(f"not reproduced: {', '.join(bad)}")
+    verdict = "fail" if failures else "pass"
+    target = json_path or path.parent / "audit.json"
+    summary = au.summary_json(path, report, in_run, reproductions, verdict)
+    target.write_text(json.dumps(summary, indent=2) + "\n")
+    out.print(f"audit {verdict.upper()}: written to {target}")
+    if failures:
+        raise AuditFailed(f"{path}: " + "; ".join(failures))
 
 
 @app.command()

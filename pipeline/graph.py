@@ -20,6 +20,7 @@ STAGE_MODULES: dict[str, str] = {
     "ik": "stages.ik",
     "simulate": "stages.simulate",
     "deploy": "stages.deploy",
+    "replay": "stages.replay",
 }
 
 

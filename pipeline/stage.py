@@ -212,42 +212,57 @@ class _Inbox:
                     self._query(key)
             with self.cond:
                 self.cond.wait(POLL_S)
-        return self._assemble(indexes)
+        return assemble_inputs(self.spec, self.run_id, indexes, self.received)
 
-    def _assemble(self, indexes: dict[str, StageIndex]) -> tuple[dict[str, Any], dict[str, str]]:
-        values: dict[str, Any] = {}
-        hashes: dict[str, str] = {}
-        for inp in self.spec.inputs:
-            found = []
-            for entry in sorted(indexes[inp.stage].outputs, key=lambda e: e.artifact):
-                if not inp.matches(entry.artifact):
-                    continue
-                key = zbus.artifact_key(self.run_id, inp.stage, entry.artifact)
-                provenance, payload = zbus.decode(key, self.received[key])
-                if provenance.sha256 != entry.sha256:
-                    raise SchemaError(
-                        key,
-                        f"hash {provenance.sha256[:12]}… differs from the index's {entry.sha256[:12]}…",
-                        hint="two runs published under the same run id; use a fresh --run id",
-                    )
-                if not isinstance(payload, inp.model):
-                    raise SchemaError(
-                        key,
-                        f"input '{inp.name}' expects {inp.model.schema_id()}, got {provenance.schema_id}",
-                    )
-                hashes[f"{inp.stage}/{entry.artifact}"] = entry.sha256
-                found.append(payload)
-            if not found:
-                raise PipelineError(
-                    f"stage '{self.spec.name}': input '{inp.name}' ({inp.stage}/{inp.artifact}) "
-                    f"is not among what '{inp.stage}' published",
+
+def assemble_inputs(
+    spec: StageSpec,
+    run_id: str,
+    indexes: Mapping[str, StageIndex],
+    received: Mapping[str, bytes],
+) -> tuple[dict[str, Any], dict[str, str]]:
+    """A stage's inputs from its producers' indexes and their artifacts' wire bytes (by key).
+
+    Returns:
+        (inputs by name, as ``run`` receives them; input hashes by ``stage/artifact``).
+
+    Raises:
+        SchemaError: An artifact's hash differs from its index, or it is of the wrong type.
+        PipelineError: An input is missing, or matches several artifacts where one is expected.
+    """
+    values: dict[str, Any] = {}
+    hashes: dict[str, str] = {}
+    for inp in spec.inputs:
+        found = []
+        for entry in sorted(indexes[inp.stage].outputs, key=lambda e: e.artifact):
+            if not inp.matches(entry.artifact):
+                continue
+            key = zbus.artifact_key(run_id, inp.stage, entry.artifact)
+            provenance, payload = zbus.decode(key, received[key])
+            if provenance.sha256 != entry.sha256:
+                raise SchemaError(
+                    key,
+                    f"hash {provenance.sha256[:12]}… differs from the index's {entry.sha256[:12]}…",
+                    hint="two runs published under the same run id; use a fresh --run id",
                 )
-            if not inp.many and len(found) > 1:
-                raise PipelineError(
-                    f"stage '{self.spec.name}': input '{inp.name}' matches {len(found)} artifacts, expected one"
+            if not isinstance(payload, inp.model):
+                raise SchemaError(
+                    key,
+                    f"input '{inp.name}' expects {inp.model.schema_id()}, got {provenance.schema_id}",
                 )
-            values[inp.name] = tuple(found) if inp.many else found[0]
-        return values, hashes
+            hashes[f"{inp.stage}/{entry.artifact}"] = entry.sha256
+            found.append(payload)
+        if not found:
+            raise PipelineError(
+                f"stage '{spec.name}': input '{inp.name}' ({inp.stage}/{inp.artifact}) "
+                f"is not among what '{inp.stage}' published",
+            )
+        if not inp.many and len(found) > 1:
+            raise PipelineError(
+                f"stage '{spec.name}': input '{inp.name}' matches {len(found)} artifacts, expected one"
+            )
+        values[inp.name] = tuple(found) if inp.many else found[0]
+    return values, hashes
 
 
 class _Outbox:

@@ -7,7 +7,7 @@ from typing import Literal
 from pydantic import Field
 
 from schemas.arrays import Float64Array1, Float64Array2
-from schemas.base import FrozenModel, Payload, register
+from schemas.base import FrozenModel, NanFloat, Payload, register
 
 Verdict = Literal["pass", "fail"]
 
@@ -18,7 +18,7 @@ class AuditThresholds(FrozenModel):
     max_rms_deg: float = Field(
         3.0, gt=0, description="Largest RMS of feedback minus command (at the same time) [deg]"
     )
-    max_error_deg: float = Field(
+    max_error_deg: NanFloat = Field(
         10.0, gt=0, description="Largest |feedback - command| at any reading [deg]"
     )
     max_lag_ms: float = Field(
@@ -50,20 +50,20 @@ class JointAudit(FrozenModel):
     id: int
     joint: str
     readings: int = Field(description="Valid feedback readings")
-    rms_deg: float = Field(description="RMS of feedback minus command at the reading times [deg]")
-    max_error_deg: float = Field(description="Largest |feedback - command| [deg]")
-    lag_ms: float = Field(
+    rms_deg: NanFloat = Field(description="RMS of feedback minus command at the reading times [deg]")
+    max_error_deg: NanFloat = Field(description="Largest |feedback - command| [deg]")
+    lag_ms: NanFloat = Field(
         description="Delay of the feedback behind the command that fits best [ms]; NaN when "
         "the command barely moves"
     )
-    rms_after_lag_deg: float = Field(
+    rms_after_lag_deg: NanFloat = Field(
         description="RMS once the command is delayed by lag_ms [deg]: what is left is not lag"
     )
-    missing_fraction: float = Field(description="Scheduled reads with no valid answer [0..1]")
+    missing_fraction: NanFloat = Field(description="Scheduled reads with no valid answer [0..1]")
     error_bits: int = Field(description="OR of every error byte this servo sent")
     error_flags: tuple[str, ...] = Field(description="Names of those error bits")
-    max_temperature_c: float = Field(description="Hottest reading [degC]; NaN with no reading")
-    voltage_range_v: tuple[float, float] = Field(description="Lowest and highest supply read [V]")
+    max_temperature_c: NanFloat = Field(description="Hottest reading [degC]; NaN with no reading")
+    voltage_range_v: tuple[NanFloat, NanFloat] = Field(description="Lowest and highest supply read [V]")
     verdict: Verdict
     reasons: tuple[str, ...] = Field(description="Why it failed (empty when it passed)")
 

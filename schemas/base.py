@@ -10,10 +10,18 @@ which is what makes replayed hashes byte-identical.
 from __future__ import annotations
 
 import hashlib
+import math
 import re
-from typing import Any, ClassVar, Literal, TypeVar
+from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    PlainSerializer,
+    WithJsonSchema,
+)
 
 from pipeline.errors import SchemaError
 
@@ -196,3 +204,20 @@ def _inline(node: Any, defs: dict[str, Any]) -> Any:
     if isinstance(node, list):
         return [_inline(v, defs) for v in node]
     return node
+
+
+def _nan_from_null(value: Any) -> Any:
+    return math.nan if value is None else value
+
+
+def _null_from_nan(value: float) -> float | None:
+    return None if math.isnan(value) else value
+
+
+NanFloat = Annotated[
+    float,
+    BeforeValidator(_nan_from_null),
+    PlainSerializer(_null_from_nan, return_type=float | None),
+    WithJsonSchema({"type": ["number", "null"]}),
+]
+"""A float that may be NaN (no value) in Python; ``null`` in JSON, so the message stays valid JSON."""

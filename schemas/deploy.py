@@ -12,7 +12,7 @@ from typing import Literal
 from pydantic import Field
 
 from schemas.arrays import Float64Array1, Float64Array2, Int64Array1, UInt8Array2
-from schemas.base import Payload, register
+from schemas.base import NanFloat, Payload, register
 from schemas.robot import Int64Array2
 
 StopReason = Literal["completed", "interrupted", "servo error", "limit", "bus", "dry run"]
@@ -43,6 +43,13 @@ class DeployPlan(Payload):
     ids: Int64Array1 = Field(description="(26,) Dynamixel IDs, in table column order")
     joint_names: tuple[str, ...] = Field(description="(26,) joint names, in ID order")
     frequency_hz: float = Field(description="Gait frequency the table is played at [Hz]")
+    max_frequency_hz: float = Field(
+        description="Fastest the table can be played with every joint within SPEED_MARGIN of "
+        "the RX-28's no-load speed [Hz]"
+    )
+    peak_speed_deg_s: float = Field(
+        description="Fastest joint speed the table asks for at frequency_hz [deg/s]"
+    )
     cycles: int = Field(description="Cycles of the table to stream")
     n_rows: int = Field(description="P, rows of the table over one cycle")
     control_rate_hz: float = Field(
@@ -130,7 +137,7 @@ class DeployResult(Payload):
     duration_s: float = Field(description="From the first to the last SYNC_WRITE [s]")
     loop_rate_hz: float = Field(description="Ticks per second achieved")
     bus_limit_hz: float = Field(description="The plan's wire limit for this schedule [Hz]")
-    sweep_time_s: float = Field(
+    sweep_time_s: NanFloat = Field(
         description="Median time to read the feedback of every servo once [s]"
     )
     timeouts: int = Field(description="Feedback reads that got no answer")

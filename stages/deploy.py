@@ -72,6 +72,8 @@ from schemas.simulate import SimulationRun
 SERVO_TEMPERATURE_MARGIN_C = 10.0
 """The servos' own temperature limit (11) is written this far above deploy's stop [degC]:
 their alarm shutdown is the backstop if the host stops reading."""
+SPEED_MARGIN = 0.9
+"""Fraction of the RX-28's no-load speed a table may ask of a joint (the rest is for load)."""
 SET_UP_ATTEMPTS = 3
 """Tries of each set-up exchange: one lost or garbled reply on a real bus must not stop the robot."""
 _ADDRESS = {reg.name: reg.address for reg in rx28.REGISTERS}
@@ -114,6 +116,47 @@ def approach_speed_units(
     degrees = np.abs(np.asarray(target_units, float) - present_units) * rx28.DEG_PER_UNIT
     rpm = degrees / approach_s / 6.0
     return np.clip(np.ceil(rpm / rx28.RPM_PER_SPEED_UNIT), 1, rx28.MAGNITUDE_MASK).astype(np.int64)
+
+
+def peak_speed_deg_s(table_units: np.ndarray, frequency_hz: float) -> np.ndarray:
+    """(J,) each joint's fastest speed [deg/s] when the table is played at ``frequency_hz``.
+
+    Between rows the goals move linearly (:func:`goal_units_at`), so the
+    speed is the largest row-to-row step (the last row to the first
+    included) times the row rate.
+    """
+    units = np.asarray(table_units, dtype=float)
+    steps = np.abs(np.diff(units, axis=0, append=units[:1]))
+    return steps.max(axis=0) * rx28.DEG_PER_UNIT * len(units) * frequency_hz
+
+
+def playable_frequency_hz(
+    table: LookupTable, wanted_hz: float | None, supply_v: float
+) -> tuple[float, float]:
+    """(the frequency to play at, the fastest the servos can follow) [Hz].
+
+    The fastest is where the quickest joint moves at :data:`SPEED_MARGIN`
+    of the RX-28's no-load speed at ``supply_v`` (Table 7.1: 60 degrees in
+    0.167 s at 12 V); beyond it the servo falls behind its goals. Without a
+    wanted frequency the table's own is played, lowered to the fastest if
+    need be (the plan says so).
+
+    Raises:
+        DeployError: ``wanted_hz`` is above the fastest.
+    """
+    per_hz = peak_speed_deg_s(table.units, 1.0)
+    fastest = SPEED_MARGIN * rx28.no_load_speed_deg_s(supply_v) / float(per_hz.max())
+    if wanted_hz is None:
+        return min(table.frequency_hz, fastest), fastest
+    if wanted_hz > fastest:
+        worst = table.joint_names[int(np.argmax(per_hz))]
+        raise DeployError(
+            f"at {wanted_hz:g} Hz {worst} would have to turn at {per_hz.max() * wanted_hz:.0f} "
+            f"deg/s; an RX-28 at {supply_v:g} V turns at most "
+            f"{rx28.no_load_speed_deg_s(supply_v):.0f} deg/s",
+            hint=f"set deploy.frequency_hz to {fastest:.2f} or less (or leave it unset)",
+        )
+    return wanted_hz, fastest
 
 
 def walking_table(tables: Sequence[LookupTable], source: str | None) -> LookupTable:
@@ -167,7 +210,13 @@ class DeployParams(Params):
     )
     cycles: int = Field(3, ge=1, description="Cycles of the table to stream")
     frequency_hz: float | None = Field(
-        None, gt=0, description="Gait frequency [Hz] (default: the table's)"
+        None,
+        gt=0,
+        description="Gait frequency [Hz] (default: the table's, lowered to what the servos can "
+        "follow)",
+    )
+    supply_v: float = Field(
+        12.0, gt=0, description="The robot's supply [V]: the servos' speed depends on it"
     )
     control_rate_hz: float = Field(
         50.0, ge=0, description="Ticks per second, one SYNC_WRITE each (0: as fast as the bus goes)"
@@ -271,6 +320,7 @@ def make_plan(table: LookupTable, table_sha256: str, params: DeployParams) -> De
     ids = np.asarray(table.ids, dtype=np.int64)
     limits = np.asarray(table.limit_units, dtype=np.int64)
     reads = params.feedback_per_tick
+    frequency, fastest = playable_frequency_hz(table, params.frequency_hz, params.supply_v)
     plan = DeployPlan(
         table=table.source,
         table_sha256=table_sha256,
@@ -278,7 +328,9 @@ def make_plan(table: LookupTable, table_sha256: str, params: DeployParams) -> De
         baud=params.baud,
         ids=ids,
         joint_names=table.joint_names,
-        frequency_hz=params.frequency_hz or table.frequency_hz,
+        frequency_hz=frequency,
+        max_frequency_hz=fastest,
+        peak_speed_deg_s=float(peak_speed_deg_s(table.units, frequency).max()),
         cycles=params.cycles,
         n_rows=table.n_frames,
         control_rate_hz=params.control_rate_hz,
@@ -313,7 +365,8 @@ def describe_plan(plan: DeployPlan) -> str:
     lines = [
         f"deploy {plan.table} (sha256 {plan.table_sha256[:12]}) to {plan.port} at {plan.baud} bps",
         f"  {plan.cycles} cycles of {plan.n_rows} rows at {plan.frequency_hz:.3f} Hz "
-        f"({plan.cycles / plan.frequency_hz:.1f} s), ticks {rate}, feedback of "
+        f"({plan.cycles / plan.frequency_hz:.1f} s; at most {plan.max_frequency_hz:.3f} Hz, "
+        f"the quickest joint then at {plan.peak_speed_deg_s:.0f} deg/s), ticks {rate}, feedback of "
         f"{plan.feedback_per_tick} servos per tick; wire limit {plan.bus_limit_hz:.1f} ticks/s",
         f"  return delay {plan.return_delay_us:g} us, status return level "
         f"{plan.status_return_level}, compliance slope {plan.compliance_slope_units}, torque "

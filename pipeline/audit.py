@@ -1,0 +1,239 @@
+"""``salamander audit FILE``: a recording re-checked on its own.
+
+Two checks, from the recording alone:
+
+1. **Feedback** (:func:`stages.replay.audit_feedback`): the servo feedback the
+   deploy stage recorded against the lookup table it deployed: tracking
+   error, lag, missing reads, error bits, temperatures and supply, a verdict
+   per joint and for the run.
+2. **Determinism** (:func:`reproduce`): every deterministic stage is run
+   again, in this process, on the inputs and parameters its recorded index
+   names; each output's sha256 is compared with the recorded one. A stage
+   whose inputs include files (ingest's data) reads them again and says when
+   a file's hash has changed since the run; a different code version is
+   reported next to any difference, since it is the likely cause.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field
+
+from pipeline import bus as zbus
+from pipeline import graph
+from pipeline.errors import PipelineError, RecordingError
+from pipeline.recording import ReadResult, read_messages
+from pipeline.stage import StageContext, StageSpec, assemble_inputs
+from pipeline.version import code_version
+from schemas.audit import AuditReport, AuditThresholds
+from schemas.base import FrozenModel, Payload, sha256_hex
+from schemas.deploy import DeployPlan, DeployResult, ServoFeedback
+from schemas.robot import LookupTable
+from schemas.service import StageIndex
+
+Outcome = Literal["reproduced", "differs", "failed"]
+
+
+class StageReproduction(FrozenModel):
+    """One stage run again on its recorded inputs."""
+
+    stage: str
+    outcome: Outcome
+    outputs: int = Field(description="Artifacts the recorded index lists")
+    differing: tuple[str, ...] = Field(
+        description="Artifacts whose sha256 differs (or are new / gone)"
+    )
+    detail: str = Field(description="Why it differs or failed; the code versions when they differ")
+    seconds: float = Field(description="Time the re-run took [s]")
+
+
+@dataclass
+class Recorded:
+    """A recording's artifacts: wire bytes and decoded payloads by key, indexes by stage."""
+
+    run_id: str
+    data: dict[str, bytes]
+    payloads: dict[str, Payload]
+    indexes: dict[str, StageIndex]
+    code_versions: dict[str, str]
+
+    def of(self, stage: str) -> dict[str, Payload]:
+        """``stage``'s artifacts by name (the index left out)."""
+        prefix = f"{zbus.ROOT}/{self.run_id}/{stage}/"
+        return {
+            key[len(prefix) :]: payload
+            for key, payload in self.payloads.items()
+            if key.startswith(prefix) and key != prefix + "index"
+        }
+
+
+def read_recording(path: Path) -> Recorded:
+    """Every artifact of a recording (the last message per key wins).
+
+    Raises:
+        RecordingError: The file cannot be read or holds no artifacts.
+    """
+    result = ReadResult()
+    recorded = Recorded("", {}, {}, {}, {})
+    for message in read_messages(path, result=result):
+        provenance, _ = message.split()
+        if provenance.kind != "artifact":
+            continue
+        provenance, payload = zbus.decode(message.key, message.data)
+        recorded.run_id = provenance.run_id
+        recorded.data[message.key] = bytes(message.data)
+        recorded.payloads[message.key] = payload
+        recorded.code_versions[provenance.stage] = provenance.code_version
+        if isinstance(payload, StageIndex):
+            recorded.indexes[provenance.stage] = payload
+    if not recorded.payloads:
+        raise RecordingError(path, "holds no artifacts to audit")
+    return recorded
+
+
+def reproduce_stage(spec: StageSpec, recorded: Recorded) -> StageReproduction:
+    """Run ``spec`` on its recorded inputs and params; compare its outputs' hashes."""
+    index = recorded.indexes[spec.name]
+    started = time.monotonic()
+
+    def done(
+        outcome: Outcome, differing: Sequence[str] = (), detail: str = ""
+    ) -> StageReproduction:
+        return StageReproduction(
+            stage=spec.name,
+            outcome=outcome,
+            outputs=len(index.outputs),
+            differing=tuple(differing),
+            detail=detail,
+            seconds=round(time.monotonic() - started, 3),
+        )
+
+    try:
+        missing = [up for up in spec.upstream if up not in recorded.indexes]
+        if missing:
+            return done("failed", detail=f"the recording has no index of {', '.join(missing)}")
+        params = spec.params.model_validate_json(index.params_json)
+        values, hashes = assemble_inputs(spec, recorded.run_id, recorded.indexes, recorded.data)
+        ctx = StageContext(
+            run_id=recorded.run_id, stage=spec.name, report=lambda f, m: None, inputs=dict(hashes)
+        )
+        produced = {
+            artifact: sha256_hex(payload.canonical_json())
+            for artifact, payload in spec.run(ctx, values, params)
+        }
+    except PipelineError as exc:
+        return done("failed", detail=exc.message)
+    except Exception as exc:  # a crash on recorded inputs is the finding itself
+        return done("failed", detail=f"{type(exc).__name__}: {exc}")
+    wanted = {entry.artifact: entry.sha256 for entry in index.outputs}
+    differing = sorted(
+        a for a in wanted.keys() | produced.keys() if wanted.get(a) != produced.get(a)
+    )
+    if not differing:
+        return done("reproduced")
+    notes = []
+    changed_files = sorted(
+        name
+        for name, sha in ctx.inputs.items()
+        if name in index.inputs and index.inputs[name] != sha
+    )
+    if changed_files:
+        notes.append(f"input files changed since the run: {', '.join(changed_files)}")
+    then, now = recorded.code_versions.get(spec.name, ""), code_version()
+    if then != now:
+        notes.append(f"recorded by {then or 'unknown code'}, re-run by {now}")
+    return done("differs", differing, "; ".join(notes))
+
+
+def reproduce(
+    recorded: Recorded,
+    only: Sequence[str] | None = None,
+    progress: Callable[[str], None] = lambda stage: None,
+) -> list[StageReproduction]:
+    """Every deterministic stage the recording holds an index of (or those in ``only``), re-run.
+
+    Raises:
+        PipelineError: ``only`` names a stage that is not deterministic or not recorded.
+    """
+    chosen = []
+    for spec in graph.specs():
+        recorded_here = spec.name in recorded.indexes
+        if only is not None and spec.name in only:
+            if not spec.deterministic or not recorded_here:
+                why = "is not deterministic" if recorded_here else "is not in the recording"
+                raise PipelineError(
+                    f"--stages: '{spec.name}' {why}",
+                    hint="deterministic stages recorded: "
+                    + ", ".join(s for s in recorded.indexes if graph.load(s).deterministic),
+                )
+            chosen.append(spec)
+        elif only is None and spec.deterministic and recorded_here:
+            chosen.append(spec)
+    results = []
+    for spec in chosen:
+        progress(spec.name)
+        results.append(reproduce_stage(spec, recorded))
+    return results
+
+
+def deployment(
+    recorded: Recorded,
+) -> tuple[LookupTable, DeployPlan, list[ServoFeedback], DeployResult | None] | None:
+    """The deployed table, the plan, the feedback chunks and the result; None if nothing was deployed.
+
+    Raises:
+        RecordingError-like PipelineError: A plan whose table is not in the recording.
+    """
+    deployed = recorded.of("deploy")
+    plan = deployed.get("plan")
+    if not isinstance(plan, DeployPlan):
+        return None
+    tables = {p.source: p for p in recorded.of("ik").values() if isinstance(p, LookupTable)}
+    if plan.table not in tables:
+        raise PipelineError(
+            f"the deploy plan names table '{plan.table}', which the recording does not hold",
+            hint="was ik recorded in this run?",
+        )
+    chunks = [p for name, p in sorted(deployed.items()) if isinstance(p, ServoFeedback)]
+    result = deployed.get("result")
+    return tables[plan.table], plan, chunks, result if isinstance(result, DeployResult) else None
+
+
+def feedback_audit(recorded: Recorded, thresholds: AuditThresholds) -> AuditReport | None:
+    """The feedback check of the recording's deployment (None when nothing was deployed)."""
+    from stages.replay import audit_feedback
+
+    found = deployment(recorded)
+    if found is None:
+        return None
+    table, plan, chunks, result = found
+    return audit_feedback(table, plan, chunks, result, thresholds)
+
+
+def summary_json(
+    path: Path,
+    report: AuditReport | None,
+    recorded_verdict: str | None,
+    reproductions: Sequence[StageReproduction] | None,
+    verdict: str,
+) -> dict[str, Any]:
+    """What ``salamander audit --json`` writes (the plot traces left out)."""
+    feedback: Mapping[str, Any] | None = None
+    if report is not None:
+        feedback = report.model_dump(
+            mode="json", exclude={"plot_time_s", "plot_command_deg", "plot_feedback_deg"}
+        )
+    return {
+        "recording": str(path),
+        "verdict": verdict,
+        "feedback": feedback,
+        "in_run_verdict": recorded_verdict,
+        "reproduction": None
+        if reproductions is None
+        else [r.model_dump(mode="json") for r in reproductions],
+    }
