@@ -8,6 +8,7 @@ import pytest
 from support import procs
 
 from models.synth import synth
+from pipeline import bus as zbus
 
 
 @pytest.fixture(autouse=True)
@@ -23,3 +24,26 @@ def small_synth(tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = tmp_path_factory.mktemp("synth") / "data"
     synth(folder, seed=11, n_walking=1, n_swimming=1, n_individuals=1)
     return folder
+
+
+@pytest.fixture(scope="session")
+def finished_run(
+    small_synth: Path, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, int, str, str]:
+    """``salamander run`` of the small dataset, every stage to the audit, once per session.
+
+    Returns (the run folder, exit code, stdout, stderr).
+    """
+    runs = tmp_path_factory.mktemp("runs")
+    proc = procs.spawn(
+        "run",
+        str(small_synth),
+        "--runs-dir",
+        str(runs),
+        "--run-id",
+        "t",
+        "--listen",
+        zbus.free_endpoint(),
+    )
+    code, out, err = procs.finish(proc, 300)
+    return runs / "t", code, out, err

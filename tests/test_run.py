@@ -35,11 +35,10 @@ def _run(tmp_path: Path, data_dir: Path, *extra: str):
     )
 
 
-def test_run_records_every_artifact(tmp_path: Path, small_synth: Path) -> None:
+def test_run_records_every_artifact(finished_run) -> None:
     """A whole run: every stage's artifacts in a finished, indexed recording, and the report."""
-    code, out, err = procs.finish(_run(tmp_path, small_synth), 240)
+    folder, code, out, err = finished_run
     assert code == 0, err
-    folder = tmp_path / "runs" / "t"
     assert f"run folder: {folder}" in out
     verify_readable(folder / "recording.mcap")
     keys = {a["key"] for a in summarize(folder / "recording.mcap")["artifacts"]}
@@ -64,6 +63,9 @@ def test_run_records_every_artifact(tmp_path: Path, small_synth: Path) -> None:
     walked = {k.split("/")[-1] for k in keys if k.startswith("salamander/t/simulate/run/")}
     assert walked == {"forward", "backward", "left", "right"}, walked
     assert any(k.startswith("salamander/t/simulate/snapshots/") for k in keys)
+    deployed = {k.split("/", 3)[3] for k in keys if k.startswith("salamander/t/deploy/")}
+    assert {"plan", "result", "feedback/0000"} <= deployed, deployed
+    assert "salamander/t/replay/audit/I1_walk_01" in keys
     assert (folder / "config.toml").is_file() and (folder / "summary.json").is_file()
     _every_message_matches_its_channel_schema(folder / "recording.mcap")
     page = (folder / "report.html").read_text()
@@ -74,6 +76,7 @@ def test_run_records_every_artifact(tmp_path: Path, small_synth: Path) -> None:
         "Optimize",
         "Inverse kinematics and lookup tables",
         "Simulation (pybullet)",
+        "Deployment audit",
     ):
         assert f"'>{title}</h2>" in page
     for name in (
@@ -91,9 +94,14 @@ def test_run_records_every_artifact(tmp_path: Path, small_synth: Path) -> None:
         "simulate_paths",
         "simulate_footfalls",
         "simulate_torques",
+        "replay_traces_audit_I1_walk_01",
+        "replay_tracking_audit_I1_walk_01",
     ):
         assert (folder / "figures" / f"{name}.png").stat().st_size > 1000, name
     assert (folder / "tables" / "karakasiliotis_units.csv").read_text().startswith("time_s,neck,")
+    assert (
+        "salamander_i1_walk_01_table[100][26]" in (folder / "tables" / "I1_walk_01.h").read_text()
+    )
 
 
 def _every_message_matches_its_channel_schema(path: Path) -> None:
