@@ -42,8 +42,11 @@ class _Deployment:
         return result
 
 
-def _deploy(recording: Path, tmp_path: Path, *settings: str, run_id: str = "d") -> _Deployment:
-    """Deploy the recorded run's table again as run ``run_id`` (its tables replayed), recorded."""
+def _deploy(
+    recording: Path, tmp_path: Path, *settings: str, flags: tuple[str, ...] = (), run_id: str = "d"
+) -> _Deployment:
+    """Deploy the recorded run's table again as run ``run_id`` (its tables replayed), recorded;
+    ``settings`` are ``--set`` values, ``flags`` more options of ``salamander stage``."""
     endpoint = zbus.free_endpoint()
     out = tmp_path / f"{run_id}.mcap"
     recorder = procs.recorder(run_id, out, endpoint)
@@ -55,6 +58,7 @@ def _deploy(recording: Path, tmp_path: Path, *settings: str, run_id: str = "d") 
     args += ["--set", "deploy.approach_s=0.5", "--set", "run.linger_s=10"]
     for setting in settings:
         args += ["--set", setting]
+    args += flags
     return _Deployment(procs.spawn(*args), recorder, replay, out)
 
 
@@ -213,3 +217,24 @@ def test_slow_servos_fail_the_audit(finished_run, tmp_path: Path) -> None:
     code, out, err = procs.finish(procs.spawn("audit", str(started.recording), "--no-rerun"), 60)
     assert code == 1, out + err
     assert "left_hip_yaw: rms" in out and "joints failed" in out
+
+
+def test_dry_run_prints_the_plan_and_opens_no_port(finished_run, tmp_path: Path) -> None:
+    """--dry-run: the plan, every servo's limits and the first packets; nothing is opened."""
+    started = _deploy(
+        finished_run[0] / "recording.mcap", tmp_path, flags=("--dry-run", "--port", "/dev/nowhere")
+    )
+    code, out, err = started.finish()
+    assert code == 0, err
+    assert "deploy I1_walk_01" in out and "to /dev/nowhere at 1000000 bps" in out
+    assert "25  right_knee" in out and "first packets:" in out and "ff ff 00 02 01 fc" in out
+    _, result, _ = _deploy_artifacts(started.recording)
+    assert result is not None and result.stop_reason == "dry run"
+
+
+def test_a_port_that_cannot_open_is_named(finished_run, tmp_path: Path) -> None:
+    started = _deploy(finished_run[0] / "recording.mcap", tmp_path, "deploy.port=/dev/nowhere")
+    code, _, err = started.finish()
+    assert code == 1 and "serial port /dev/nowhere:" in err and "Traceback" not in err, err
+    _, result, _ = _deploy_artifacts(started.recording)
+    assert result is not None and result.stop_reason == "bus"
