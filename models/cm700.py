@@ -41,10 +41,12 @@ with ``P_loss = V I_standby + R_w (|load| I_max)^2`` (the winding resistance
 exactly over each step. With a :class:`PhysicsHook`, the robot's physics
 replaces the kinematic motion and the friction load.
 
-Time: a monotonic clock advances the servos (``realtime=True``), or only
-:meth:`Cm700Emulator.step` does (deterministic tests). With ``bus_timing``
-each byte in and out takes 10/baud s: a reply is written no earlier than
-the real bus would have delivered its last byte.
+Time: a monotonic clock advances the servos (``realtime=True``), every
+:data:`STEP_INTERVAL_S` at most and only between requests, never between a
+request and its reply, or only :meth:`Cm700Emulator.step` does
+(deterministic tests). With ``bus_timing`` each byte in and out takes
+10/baud s: a reply is written no earlier than the real bus would have
+delivered its last byte.
 
 The thread and :meth:`Cm700Emulator.step` share a lock; a reply nobody
 reads (the pty's buffer full) is lost, as on a bus without a listener.
@@ -52,8 +54,7 @@ reads (the pty's buffer full) is lost, as on a bus without a listener.
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
+import functools
 import math
 import os
 import random
@@ -63,7 +64,7 @@ import time
 import tty
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Protocol, cast
+from typing import NamedTuple, Protocol, cast
 
 import numpy as np
 
@@ -104,7 +105,19 @@ OVERHEAT_MARGIN_C = 5.0
 WRONG_MODEL_NUMBER = 64
 """Model number of a wrong-model servo (fault): an RX-64, same protocol, other servo."""
 IDLE_S = 0.02
-"""Longest the serving thread waits for bytes before advancing the clock [s]."""
+"""Longest the serving thread waits for bytes before looking whether to stop [s] (``realtime=False``)."""
+STEP_INTERVAL_S = 0.002
+"""Shortest time between two advances of the servos in real time [s].
+
+The serving thread advances them when this much time has passed, after it
+has written the replies to the bytes it read, or while the bus is idle;
+never between a request and its reply, so no request waits for a step it
+did not need. A present position (speed, load, ...) read over the bus is
+therefore up to this interval, plus one step's own run time, old: 2 ms
+is 0.7 degrees (2.5 units) at the no-load speed of 359 deg/s (12 V)."""
+SPIN_S = 150e-6
+"""A reply's send time is waited for by spinning over its last stretch [s]: ``time.sleep``
+overshoots by some 60 us, a quarter of a READ_DATA round trip at 1 Mbps."""
 
 
 class PhysicsHook(Protocol):
@@ -130,29 +143,17 @@ class PhysicsHook(Protocol):
         ...
 
 
-PHYSICS_MODULE = "stages.simulate"
-"""Module whose ``cm700_physics(n_servos) -> PhysicsHook`` gives the robot's physics (``--physics``)."""
-
-
 def load_physics_hook(n_servos: int) -> PhysicsHook:
-    """The simulate stage's robot as a :class:`PhysicsHook` for ``n_servos`` servos.
+    """The simulate stage's pybullet robot as a :class:`PhysicsHook` (``--physics``).
+
+    See :func:`stages.simulate.cm700_physics`.
 
     Raises:
-        ConfigError: ``stages.simulate`` does not exist or has no ``cm700_physics``.
+        ConfigError: ``n_servos`` is not the robot's 26.
     """
-    factory = None
-    if importlib.util.find_spec(PHYSICS_MODULE) is not None:
-        factory = getattr(importlib.import_module(PHYSICS_MODULE), "cm700_physics", None)
-    if factory is None:
-        raise ConfigError(
-            "command line",
-            "--physics",
-            f"needs the simulate stage's robot: {PHYSICS_MODULE} has no "
-            "cm700_physics(n_servos) hook yet",
-            hint="run without --physics: the servos then move kinematically",
-        )
-    hook: PhysicsHook = factory(n_servos)
-    return hook
+    from stages.simulate import cm700_physics  # here: pybullet loads only for --physics
+
+    return cm700_physics(n_servos)
 
 
 @dataclass(frozen=True)
@@ -236,8 +237,48 @@ def _rad_to_deg(rad: float) -> float:
     return math.degrees(rad) + CENTRE_UNITS / UNITS_PER_DEG
 
 
+@functools.cache
+def _span(name: str) -> slice:
+    """The addresses of register ``name`` in the control table (cached: a step reads ~20 a servo).
+
+    Raises:
+        ControlTableError: No register has that name.
+    """
+    reg = rx28.register(name)
+    return slice(reg.address, reg.end)
+
+
+def _store(table: bytearray, name: str, value: int) -> None:
+    """Write raw ``value`` into register ``name`` of ``table`` (little-endian)."""
+    span = _span(name)
+    table[span] = int(value).to_bytes(span.stop - span.start, "little")
+
+
+class _Settings(NamedTuple):
+    """What a step reads of a servo's control table, kept while the table does not change."""
+
+    active: bool
+    """The motor drives: torque on, a non-zero torque limit, joint mode."""
+    goal_deg: float
+    """Goal position [deg from the CW end]."""
+    speed_deg_s: float
+    """Speed towards the goal [deg/s]: the moving speed capped by the no-load speed."""
+    torque_limit: float
+    """Torque limit [fraction of the stall torque]."""
+    shutdown: int
+    """Alarm Shutdown(18): the error bits that set the torque limit to 0."""
+    voltage_ok: bool
+    """The present voltage lies within the voltage limits."""
+    highest_temperature_c: int
+    """Highest limit temperature [degC]."""
+
+
 class EmulatedRx28:
     """One emulated RX-28: its control table (50 bytes) and its physical state.
+
+    Its settings change only through :meth:`execute` (and the alarm
+    shutdown), which decode again what a step reads of them (``_Settings``),
+    so that a step need not: write :attr:`table` through them, not directly.
 
     Args:
         servo_id: Its ID.
@@ -267,6 +308,7 @@ class EmulatedRx28:
         self.table = self._factory_table(CENTRE_UNITS)
         self._put("id", servo_id)
         self._put("baud_rate", rx28.bps_to_baud(bus_baud))
+        self._settings = self._read_settings()
         self.position_deg = rx28.units_to_deg(CENTRE_UNITS)
         self.setpoint_deg = self.position_deg
         self.speed_deg_s = 0.0
@@ -289,24 +331,27 @@ class EmulatedRx28:
         self.alarm(self.conditions())
 
     def _factory_table(self, present_position: int) -> bytearray:
+        """The table at power on: factory EEPROM, its model number, the supply's voltage."""
         table = rx28.default_table(present_position)
-        model = rx28.register("model_number")
-        table[model.address : model.end] = self.model_number.to_bytes(2, "little")
+        _store(table, "model_number", self.model_number)
+        _store(table, "present_voltage", rx28.from_physical("present_voltage", self.supply_v))
         return table
 
     def get(self, name: str) -> int:
-        """Raw value of register ``name``."""
-        reg = rx28.register(name)
-        return int.from_bytes(self.table[reg.address : reg.end], "little")
+        """Raw value of register ``name``.
+
+        Raises:
+            ControlTableError: No register has that name.
+        """
+        return int.from_bytes(self.table[_span(name)], "little")
 
     def _put(self, name: str, value: int) -> None:
-        reg = rx28.register(name)
-        self.table[reg.address : reg.end] = int(value).to_bytes(reg.size, "little")
+        _store(self.table, name, value)
 
     @property
     def id(self) -> int:
         """Its present ID (address 3)."""
-        return self.table[rx28.register("id").address]
+        return self.table[_span("id").start]
 
     @property
     def status_return_level(self) -> int:
@@ -321,8 +366,22 @@ class EmulatedRx28:
     @property
     def active(self) -> bool:
         """Whether the motor drives: torque on, a non-zero torque limit, joint mode."""
+        return self._settings.active
+
+    def _read_settings(self) -> _Settings:
+        """Decode the settings a step needs from the control table."""
+        limit = self.get("torque_limit")
         wheel = rx28.is_wheel_mode(self.get("cw_angle_limit"), self.get("ccw_angle_limit"))
-        return bool(self.get("torque_enable")) and self.get("torque_limit") > 0 and not wheel
+        low, high = self.get("lowest_limit_voltage"), self.get("highest_limit_voltage")
+        return _Settings(
+            active=bool(self.get("torque_enable")) and limit > 0 and not wheel,
+            goal_deg=rx28.units_to_deg(self.get("goal_position")),
+            speed_deg_s=rx28.speed_limit_deg_s(self.get("moving_speed"), self.supply_v),
+            torque_limit=limit / rx28.MAGNITUDE_MASK,
+            shutdown=self.get("alarm_shutdown"),
+            voltage_ok=low <= self.get("present_voltage") <= high,
+            highest_temperature_c=self.get("highest_limit_temperature"),
+        )
 
     def listens(self, bus_baud: float) -> bool:
         """Whether its baud rate register lets it understand a bus at ``bus_baud`` [bps]."""
@@ -330,11 +389,10 @@ class EmulatedRx28:
 
     def conditions(self) -> ErrorFlags:
         """Error bits of its lasting conditions (voltage, temperature, overload) and latched ones."""
-        flags = self.latched
-        volts = self.get("present_voltage")
-        if not self.get("lowest_limit_voltage") <= volts <= self.get("highest_limit_voltage"):
+        flags, settings = self.latched, self._settings
+        if not settings.voltage_ok:
             flags |= ErrorFlags.INPUT_VOLTAGE
-        if self.get("present_temperature") > self.get("highest_limit_temperature"):
+        if self.get("present_temperature") > settings.highest_temperature_c:
             flags |= ErrorFlags.OVERHEATING
         if self.overload_s >= OVERLOAD_TIME_S:
             flags |= ErrorFlags.OVERLOAD
@@ -342,10 +400,11 @@ class EmulatedRx28:
 
     def alarm(self, flags: ErrorFlags) -> None:
         """Shut down for ``flags`` set in Alarm Shutdown(18): torque limit 0, the bits latched."""
-        shutdown = flags & ErrorFlags(self.get("alarm_shutdown"))
+        shutdown = int(flags) & self._settings.shutdown  # int: IntFlag operators are slow
         if shutdown:
             self._put("torque_limit", 0)
-            self.latched |= shutdown
+            self._settings = self._read_settings()
+            self.latched |= ErrorFlags(shutdown)
             self.load, self.overload_s = 0.0, 0.0  # the motor no longer pushes
             self._put("present_load", 0)
 
@@ -409,17 +468,17 @@ class EmulatedRx28:
         if flags:
             return flags
         was_on = self.active
-        self.table[address : address + len(data)] = data
-        goal = rx28.register("goal_position")
-        cw, ccw = self.get("cw_angle_limit"), self.get("ccw_angle_limit")
-        if address <= goal.address < address + len(data) and not rx28.is_wheel_mode(cw, ccw):
+        end = address + len(data)
+        self.table[address:end] = data
+        if address <= _span("goal_position").start < end:
+            cw, ccw = self.get("cw_angle_limit"), self.get("ccw_angle_limit")
             wanted = self.get("goal_position")
-            if not cw <= wanted <= ccw:
+            if not rx28.is_wheel_mode(cw, ccw) and not cw <= wanted <= ccw:
                 flags |= ErrorFlags.ANGLE_LIMIT
                 self._put("goal_position", min(max(wanted, cw), ccw))
-        limit = rx28.register("torque_limit")
-        if address <= limit.address < address + len(data) and self.get("torque_limit") > 0:
+        if address <= _span("torque_limit").start < end and self.get("torque_limit") > 0:
             self.latched = ErrorFlags(0)
+        self._settings = self._read_settings()
         if self.active and not was_on:
             self.setpoint_deg = self.position_deg
         return flags
@@ -444,14 +503,15 @@ class EmulatedRx28:
     def _sync_write(self, params: bytes) -> ErrorFlags:
         if len(params) < 2 or params[1] == 0 or (len(params) - 2) % (params[1] + 1):
             return ErrorFlags.RANGE
-        address, size = params[0], params[1]
+        address, size, servo_id = params[0], params[1], self.id
         for at in range(2, len(params), size + 1):
-            if params[at] == self.id:
+            if params[at] == servo_id:
                 return self._write(address, params[at + 1 : at + 1 + size])
         return ErrorFlags(0)
 
     def _reset(self) -> None:
         self.table = self._factory_table(self.get("present_position"))
+        self._settings = self._read_settings()
         self.registered = None
         self.latched = ErrorFlags(0)
         self.setpoint_deg = self.position_deg
@@ -463,12 +523,13 @@ class EmulatedRx28:
         Returns:
             The setpoint [deg from the CW end], or None when the motor does not drive.
         """
-        if not self.active:
+        settings = self._settings
+        if not settings.active:
             self.setpoint_deg = self.position_deg
             self._travelling, self._duty, self._speed_cmd = False, 0.0, 0.0
             return None
-        speed = rx28.speed_limit_deg_s(self.get("moving_speed"), self.supply_v)
-        gap = rx28.units_to_deg(self.get("goal_position")) - self.setpoint_deg
+        speed = settings.speed_deg_s
+        gap = settings.goal_deg - self.setpoint_deg
         reach = speed * dt
         self._duty = min(1.0, abs(gap) / reach)
         self._travelling = abs(gap) > reach
@@ -485,16 +546,17 @@ class EmulatedRx28:
             measured: (position [deg from the CW end], load [fraction]) from the
                 physics, or None for the kinematic model.
         """
-        limit = self.get("torque_limit") / rx28.MAGNITUDE_MASK if self.active else 0.0
+        settings = self._settings
+        limit = settings.torque_limit if settings.active else 0.0
         friction = FRICTION_LOAD * self._speed_cmd / rx28.no_load_speed_deg_s(self.supply_v)
         saturated = False
         drive_load, duty = 0.0, self._duty
-        if not self.active:
+        if not settings.active:
             self.speed_deg_s = self.load = 0.0
             if measured is not None:  # a free joint, moved by the robot's physics
                 self.position_deg = measured[0]
         elif self.stalled or (measured is None and abs(friction) > limit):
-            gap = rx28.units_to_deg(self.get("goal_position")) - self.position_deg
+            gap = settings.goal_deg - self.position_deg
             saturated = gap != 0.0
             self.load = drive_load = math.copysign(limit, gap) if saturated else 0.0
             self.setpoint_deg, self.speed_deg_s, duty = self.position_deg, 0.0, 1.0
@@ -521,14 +583,14 @@ class EmulatedRx28:
         self.alarm(self.conditions())
 
     def _refresh(self, moving: bool = False) -> None:
-        """Write the physical state into the present-value registers."""
+        """Write the physical state into the present-value registers (the voltage is the
+        supply's, written at power on)."""
         units = round(self.position_deg * UNITS_PER_DEG)
         self._put("present_position", min(MAX_UNITS, max(0, units)))
         speed = round(self.speed_deg_s / 6.0 / rx28.RPM_PER_SPEED_UNIT)
         clip = rx28.MAGNITUDE_MASK
         self._put("present_speed", rx28.encode_direction(max(-clip, min(clip, speed))))
         self._put("present_load", rx28.encode_direction(round(self.load * clip)))
-        self._put("present_voltage", rx28.from_physical("present_voltage", self.supply_v))
         self._put("present_temperature", min(255, max(0, round(self.temperature_c))))
         self._put("moving", int(moving))
 
@@ -717,15 +779,18 @@ class Cm700Emulator:
         out = []
         with self._lock:
             for index, servo in self.servos.items():
-                if not servo.listens(self.baud) or servo_id not in (servo.id, BROADCAST_ID):
+                if servo_id not in (servo.id, BROADCAST_ID) or not servo.listens(self.baud):
                     continue
-                reply_id, level, delay_s = servo.id, servo.status_return_level, servo.return_delay_s
+                answers = servo_id != BROADCAST_ID and _answers(code, servo.status_return_level)
+                # ID and delay as before the instruction: a write changing them is answered the old way
+                answer = (servo.id, servo.return_delay_s) if answers else None
                 if isinstance(packet, BadPacket):
                     flags, data = servo.checksum_error(), b""
                 else:
                     flags, data = servo.execute(packet)
-                if servo_id == BROADCAST_ID or not _answers(code, level):
+                if answer is None:
                     continue
+                reply_id, delay_s = answer
                 reply = self._deliver(index, StatusPacket(reply_id, flags, data).encode())
                 if reply is not None:
                     out.append((reply, delay_s))
@@ -761,26 +826,42 @@ class Cm700Emulator:
         byte_s = packet_time_s(1, self.baud) if self.bus_timing else 0.0
         wire_free = last = time.monotonic()
         while not self._stop.is_set():
-            ready, _, _ = select.select([self._master], [], [], IDLE_S)
+            due = last + STEP_INTERVAL_S
+            wait = max(0.0, due - time.monotonic()) if self.realtime else IDLE_S
+            ready, _, _ = select.select([self._master], [], [], wait)
+            if ready:
+                wire_free = self._answer(parser, byte_s, wire_free)
             now = time.monotonic()
-            if self.realtime:
+            if self.realtime and now >= due:  # the replies are out: a step delays none of them
                 self.step(now - last)
                 last = now
-            if not ready:
-                continue
-            try:
-                data = os.read(self._master, 4096)
-            except BlockingIOError:
-                continue
-            wire_free = chunk_end = max(wire_free, now) + len(data) * byte_s
-            parser.feed(data)
-            for packet in self._packets(parser):
-                received_at = chunk_end - parser.buffered * byte_s
-                for reply, delay_s in self.respond(packet):
-                    start = max(received_at + delay_s, wire_free)
-                    wire_free = start + len(reply) * byte_s
-                    _sleep_until(wire_free)
-                    self._write(reply)
+
+    def _answer(self, parser: PacketParser, byte_s: float, wire_free: float) -> float:
+        """Read the bytes waiting on the pty and write the replies to the requests they complete.
+
+        Args:
+            parser: The instruction parser, holding any partial packet.
+            byte_s: Wire time of one byte [s] (0 without bus timing).
+            wire_free: When the bus became free of the last bytes in or out [s, monotonic].
+
+        Returns:
+            When the bus is free again [s, monotonic].
+        """
+        now = time.monotonic()
+        try:
+            data = os.read(self._master, 4096)
+        except BlockingIOError:
+            return wire_free
+        wire_free = chunk_end = max(wire_free, now) + len(data) * byte_s
+        parser.feed(data)
+        for packet in self._packets(parser):
+            received_at = chunk_end - parser.buffered * byte_s
+            for reply, delay_s in self.respond(packet):
+                start = max(received_at + delay_s, wire_free)
+                wire_free = start + len(reply) * byte_s
+                _sleep_until(wire_free)
+                self._write(reply)
+        return wire_free
 
     @staticmethod
     def _packets(parser: PacketParser) -> Iterator[InstructionPacket | BadPacket]:
@@ -804,8 +885,11 @@ class Cm700Emulator:
 
 
 def _sleep_until(deadline: float) -> None:
-    while (remaining := deadline - time.monotonic()) > 0:
-        time.sleep(remaining)
+    """Wait until ``deadline`` [s, monotonic]: sleep, then spin the last :data:`SPIN_S`."""
+    while (remaining := deadline - time.monotonic()) > SPIN_S:
+        time.sleep(remaining - SPIN_S)
+    while time.monotonic() < deadline:
+        pass
 
 
 def main(
@@ -819,7 +903,7 @@ def main(
     """Serve a CM-700 with ``servos`` RX-28s until interrupted; prints the device path first.
 
     Raises:
-        ConfigError: ``physics`` without the simulate stage's hook, or a bad setting.
+        ConfigError: ``physics`` with other than the robot's 26 servos, or a bad setting.
         KeyboardInterrupt: Ctrl-C (the emulator is stopped first).
     """
     hook = load_physics_hook(servos) if physics else None

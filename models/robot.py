@@ -45,6 +45,8 @@ MAX_UNITS = 1023
 HALF_RANGE_DEG = 150.0
 """Half the RX-28's 300-degree range [deg]."""
 
+TABLE_4_1 = (0.12, 0.231, 0.324, 0.408, 0.494, 0.597, 0.679, 0.749, 0.823, 0.913)
+"""The thesis's optimal spine joints (Table 4.1) as fractions of the range from the neck."""
 DEFAULT_CONFIG_PATH = Path(__file__).with_name("robot.toml")
 """The bundled servo configuration (the defaults of :class:`JointConfig`, written out)."""
 

@@ -65,7 +65,7 @@ Shoulders and hips are at the spine axis' height (the thesis is silent).
 
 The table's scapula angle is measured from the shoulders' reference, the line
 spine joint 2 -> joint 4 (``shoulder_reference``), but the servo turns the
-girdle relative to its mount ``segment_00``. :func:`joint_targets_rad` adds
+girdle relative to its mount ``segment_00``. :func:`servo_angles_deg` adds
 the planar heading of that line relative to the mount: the segment after
 joint k turns by ``a_1 + .. + a_k`` (the spine angles), so the line's
 direction is ``sum_k L_k exp(i h_k)`` over the segments from joint 2 to
@@ -173,13 +173,13 @@ from models.robot import (
     DIMENSIONS,
     JOINT_NAMES,
     SPINE_JOINTS,
+    TABLE_4_1,
     RobotConfig,
     SpineJointPair,
     SpinePositions,
 )
 from pipeline.errors import PipelineError
 from schemas.base import FrozenModel
-from stages.ik import TABLE_4_1
 
 KGF_CM_TO_NM = 0.0980665
 """One kilogram-force centimetre [N m]."""
@@ -986,11 +986,13 @@ def shoulder_reference_heading_rad(
     return np.angle((lengths * np.exp(1j * heading)).sum(axis=1))
 
 
-def joint_targets_rad(
-    angles_deg: np.ndarray,
-    design: RobotDesign = DEFAULT_DESIGN,
-) -> np.ndarray:
-    """Lookup-table angles to URDF joint positions of the 26 servos.
+def servo_angles_deg(angles_deg: np.ndarray, design: RobotDesign = DEFAULT_DESIGN) -> np.ndarray:
+    """Lookup-table angles to the angles the servos turn, in each joint's convention.
+
+    The same as the table's but for the scapula, whose servo turns the girdle
+    relative to its mount: the table's angle (from the shoulders' reference
+    line) plus the line's heading, :func:`shoulder_reference_heading_rad`.
+    ik's RX-28 positions are taken from these.
 
     Args:
         angles_deg: (P, 26) [deg] servo-ID order (models.robot.JOINT_NAMES), ik's
@@ -998,27 +1000,51 @@ def joint_targets_rad(
             the shoulders' reference line).
         design: The robot.
 
+    Raises:
+        UrdfError: The array is not (P, 26).
+    """
+    angles = np.array(angles_deg, dtype=float)
+    if angles.ndim != 2 or angles.shape[1] != len(JOINT_NAMES):
+        raise UrdfError(
+            f"joint angles must be (P, {len(JOINT_NAMES)}) in servo-ID order, got {angles.shape}"
+        )
+    spine = [JOINT_NAMES.index(name) for name in SPINE_JOINTS]
+    angles[:, JOINT_NAMES.index("scapula")] += np.degrees(
+        shoulder_reference_heading_rad(angles[:, spine], design)
+    )
+    return angles
+
+
+def servo_targets_rad(servo_deg: np.ndarray) -> np.ndarray:
+    """Servo angles (:func:`servo_angles_deg`) to URDF joint positions [rad], same shape.
+
+    ``radians(angle)``, the elbows and knees ``radians(angle - 180)`` (interior
+    angles, 180 straight, against a URDF zero at straight).
+    """
+    bent = np.array([name.endswith(_BENT) for name in JOINT_NAMES])
+    return np.radians(np.asarray(servo_deg, dtype=float) - 180.0 * bent)
+
+
+def joint_targets_rad(
+    angles_deg: np.ndarray,
+    design: RobotDesign = DEFAULT_DESIGN,
+) -> np.ndarray:
+    """Lookup-table angles to URDF joint positions of the 26 servos.
+
+    Args:
+        angles_deg: (P, 26) [deg] servo-ID order, ik's conventions (see
+            :func:`servo_angles_deg`).
+        design: The robot.
+
     Returns:
-        (P, 26) [rad] in servo-ID order: ``radians(angle)``, the elbows and
-        knees ``radians(angle - 180)``, the scapula plus
-        :func:`shoulder_reference_heading_rad`. Map onto pybullet joints with
+        (P, 26) [rad] in servo-ID order: :func:`servo_targets_rad` of
+        :func:`servo_angles_deg`. Map onto pybullet joints with
         :data:`PYBULLET_SERVO_INDICES`.
 
     Raises:
         UrdfError: The array is not (P, 26).
     """
-    angles = np.asarray(angles_deg, dtype=float)
-    if angles.ndim != 2 or angles.shape[1] != len(JOINT_NAMES):
-        raise UrdfError(
-            f"joint angles must be (P, {len(JOINT_NAMES)}) in servo-ID order, got {angles.shape}"
-        )
-    bent = np.array([name.endswith(_BENT) for name in JOINT_NAMES])
-    targets = np.radians(angles - 180.0 * bent)
-    spine = [JOINT_NAMES.index(name) for name in SPINE_JOINTS]
-    targets[:, JOINT_NAMES.index("scapula")] += shoulder_reference_heading_rad(
-        angles[:, spine], design
-    )
-    return targets
+    return servo_targets_rad(servo_angles_deg(angles_deg, design))
 
 
 def pybullet_flags(p: Any) -> int:

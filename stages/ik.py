@@ -120,6 +120,7 @@ from models.robot import (
     MAX_UNITS,
     SERVOS,
     SPINE_JOINTS,
+    TABLE_4_1,
     UNITS_PER_DEG,
     RobotConfig,
     RobotDimensions,
@@ -127,6 +128,7 @@ from models.robot import (
     SpinePositions,
     load_robot_config,
 )
+from models.urdf import RobotDesign, servo_angles_deg
 from pipeline.errors import PipelineError
 from pipeline.figures import Figure, Section, Table, png, pyplot
 from pipeline.stage import Input, Outputs, Params, StageContext, StageSpec
@@ -145,8 +147,6 @@ from stages.analyze import (
 )
 from stages.optimize import KARAKASILIOTIS
 
-TABLE_4_1 = (0.12, 0.231, 0.324, 0.408, 0.494, 0.597, 0.679, 0.749, 0.823, 0.913)
-"""The thesis's optimal spine joints (Table 4.1) as fractions of the range from the neck."""
 KARAKASILIOTIS_HZ = 0.88
 """Walking frequency of the real data, as its source project uses [Hz]."""
 _MIRROR = np.array([1.0, -1.0, 1.0])
@@ -795,7 +795,12 @@ def _table(
         cycle_deg, params.n_frames, params.smoothing, params.smoothing_cutoff
     )
     modulated = modulate(smooth, backward=params.backward, turn_deg=params.turn_deg)
-    units, angles, clipped = to_servo_units(modulated, config)
+    # The scapula's servo turns the girdle relative to its mount, not to the shoulders'
+    # reference line its angle is measured from: its positions carry the line's heading.
+    design = RobotDesign(joint_positions=params.positions())
+    mount_deg = servo_angles_deg(modulated, design) - modulated
+    units, servo_deg, clipped = to_servo_units(modulated + mount_deg, config)
+    angles = servo_deg - mount_deg
     frequency = (params.frequency_hz or frequency_hz) * params.frequency_scale
     fraction = clipped.mean(axis=0)
     return LookupTable(

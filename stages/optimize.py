@@ -57,6 +57,7 @@ from pydantic import Field, model_validator
 from scipy.optimize import differential_evolution
 from scipy.spatial import cKDTree
 
+from models.robot import TABLE_4_1
 from pipeline.errors import InputFileError, PipelineError
 from pipeline.figures import Figure, Section, Table, png, pyplot
 from pipeline.stage import Input, Outputs, Params, StageContext, StageSpec
@@ -73,7 +74,7 @@ from stages.analyze import (
     reference_pair,
 )
 
-TABLE_4_1_PCT: tuple[float, ...] = (12.0, 23.1, 32.4, 40.8, 49.4, 59.7, 67.9, 74.9, 82.3, 91.3)
+TABLE_4_1_PCT: tuple[float, ...] = tuple(round(100 * f, 1) for f in TABLE_4_1)
 """Thesis Table 4.1: optimal positions of its 10 joints [% of the range from the neck]."""
 HipOrder = Literal["roll-yaw-pitch", "yaw-roll-pitch", "pitch-roll-yaw", "yaw-pitch-roll"]
 HIP_ORDERS: tuple[HipOrder, ...] = (

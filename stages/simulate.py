@@ -66,17 +66,21 @@ reproducible (same inputs, same calls, a fresh client).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
+import math
+import os
+import sys
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, get_args
+from typing import TYPE_CHECKING, Any, get_args
 
 import numpy as np
 from pydantic import Field, ValidationError
 
-from models.robot import JOINT_NAMES
+from models.robot import JOINT_NAMES, RobotConfig, load_robot_config
 from models.urdf import (
     FOOT_LINKS,
     LINK_NAMES,
@@ -89,10 +93,11 @@ from models.urdf import (
     joint_targets_rad,
     passive_springs,
     pybullet_flags,
+    servo_targets_rad,
     trunk_links,
     urdf_xml,
 )
-from pipeline.errors import PipelineError
+from pipeline.errors import ConfigError, PipelineError
 from pipeline.figures import Figure, Section, Table, png, pyplot
 from pipeline.stage import Input, Outputs, Params, StageContext, StageSpec
 from schemas.base import Payload
@@ -101,6 +106,9 @@ from schemas.robot import LookupTable
 from schemas.simulate import SimulationRun, Snapshots, Trajectory, Variant
 from stages.analyze import circular_pct
 from stages.ik import modulate
+
+if TYPE_CHECKING:
+    from models.cm700 import PhysicsHook
 
 GRAVITY_M_S2 = 9.81
 COMPLIANCE_UNIT_RAD = np.radians(300.0 / 1023.0)
@@ -301,14 +309,83 @@ def walk(
         sim.disconnect()
 
 
-def _walk(
-    sim: Any,
-    p: Any,
-    table_deg: np.ndarray,
-    design: RobotDesign,
-    params: SimulateParams,
-    snapshots: int,
-) -> Walk:
+@dataclass(frozen=True)
+class _Robot:
+    """The robot in its pybullet world, with its actuators (the module docstring's servo model).
+
+    Attributes:
+        sim: The world's client.
+        p: The pybullet module (its constants).
+        plane: The plane's body id.
+        body: The robot's body id.
+        n_links: Links (= joints) besides the base.
+        servos: (26,) pybullet joint indices in servo-ID order.
+        passive: pybullet joint indices of the passive tail joints.
+        slope_rad: Compliance slope [rad]: the servo's PWM saturates beyond this error.
+        gains: (26,) position gains ``kp = dt v_max / slope``.
+        stiffness: The passive springs [N m/rad], capped by :func:`stable_springs`.
+        damping: Their damping [N m s/rad].
+        rest: Their rest angles [rad].
+    """
+
+    sim: Any
+    p: Any
+    plane: int
+    body: int
+    n_links: int
+    servos: list[int]
+    passive: list[int]
+    slope_rad: float
+    gains: list[float]
+    stiffness: np.ndarray
+    damping: np.ndarray
+    rest: np.ndarray
+
+    def drive(self, goal_rad: np.ndarray, forces: list[float]) -> None:
+        """Command the next physics step: servos toward their goals, springs' torques.
+
+        Args:
+            goal_rad: (26,) servo joint goals [rad] (URDF convention), finite.
+            forces: (26,) each motor's torque limit [N m] (0: a free joint).
+        """
+        sim, n = self.sim, len(self.servos)
+        states = sim.getJointStates(self.body, self.servos + self.passive)
+        pos = np.array([s[0] for s in states])
+        vel = np.array([s[1] for s in states])
+        now = pos[:n]
+        command = now + np.clip(goal_rad - now, -self.slope_rad, self.slope_rad)
+        sim.setJointMotorControlArray(
+            self.body,
+            self.servos,
+            self.p.POSITION_CONTROL,
+            targetPositions=command.tolist(),
+            targetVelocities=[0.0] * n,
+            forces=forces,
+            positionGains=self.gains,
+            velocityGains=[1.0] * n,
+        )
+        spring = -self.stiffness * (pos[n:] - self.rest) - self.damping * vel[n:]
+        sim.setJointMotorControlArray(
+            self.body, self.passive, self.p.TORQUE_CONTROL, forces=spring.tolist()
+        )
+
+
+def _put_down(
+    sim: Any, p: Any, design: RobotDesign, params: SimulateParams, pose_rad: np.ndarray
+) -> _Robot:
+    """Build the world (gravity, solver, plane) and put the robot down in it.
+
+    Args:
+        sim: A fresh pybullet client.
+        p: The pybullet module.
+        design: The robot.
+        params: Time step, solver, friction, servo model.
+        pose_rad: (26,) servo joint positions [rad] (URDF convention) it starts in, its
+            lowest point 2 mm above the plane, the tail springs at rest.
+
+    Raises:
+        SimulationError: pybullet cannot load the URDF.
+    """
     dt = params.timestep_s
     sim.setGravity(0, 0, -GRAVITY_M_S2)
     sim.setPhysicsEngineParameter(
@@ -330,36 +407,63 @@ def _walk(
     servos = list(PYBULLET_SERVO_INDICES)
     passive = [PYBULLET_JOINT_ORDER.index(n) for n in PASSIVE_JOINTS]
     springs = list(passive_springs(design).values())
-    k_spring = np.array([s.stiffness_nm_per_rad for s in springs])
-    c_spring = np.array([s.damping_nms_per_rad for s in springs])
     rest = np.array([s.rest_rad for s in springs])
+    n_links = sim.getNumJoints(robot)
+    for j, q in zip(servos, pose_rad, strict=True):
+        sim.resetJointState(robot, j, q)
+    for j, q in zip(passive, rest, strict=True):
+        sim.resetJointState(robot, j, q)
+    k_spring, c_spring = stable_springs(
+        sim,
+        robot,
+        passive,
+        n_links,
+        np.array([s.stiffness_nm_per_rad for s in springs]),
+        np.array([s.damping_nms_per_rad for s in springs]),
+        dt,
+    )
+    lowest = min(sim.getAABB(robot, j)[0][2] for j in range(-1, n_links))
+    sim.resetBasePositionAndOrientation(robot, (0, 0, 0.002 - lowest), (0, 0, 0, 1))
+    sim.setJointMotorControlArray(robot, passive, p.VELOCITY_CONTROL, forces=[0.0] * len(passive))
+    slope = params.compliance_slope_units * COMPLIANCE_UNIT_RAD
+    return _Robot(
+        sim=sim,
+        p=p,
+        plane=plane,
+        body=robot,
+        n_links=n_links,
+        servos=servos,
+        passive=passive,
+        slope_rad=slope,
+        gains=[dt * RX28_MAX_SPEED_RAD_S / slope] * len(servos),
+        stiffness=k_spring,
+        damping=c_spring,
+        rest=rest,
+    )
+
+
+def _walk(
+    sim: Any,
+    p: Any,
+    table_deg: np.ndarray,
+    design: RobotDesign,
+    params: SimulateParams,
+    snapshots: int,
+) -> Walk:
+    dt = params.timestep_s
+    rows = joint_targets_rad(table_deg, design)
+    bot = _put_down(sim, p, design, params, rows[0])
+    robot, plane, n_links, servos = bot.body, bot.plane, bot.n_links, bot.servos
     feet = [LINK_NAMES.index(n) for n in FOOT_LINKS]
     trunk = [LINK_NAMES.index(n) for n in trunk_links(design)]
     front, back = trunk[0], trunk[-1]
-    n_links = sim.getNumJoints(robot)
     masses = np.array([sim.getDynamicsInfo(robot, j)[0] for j in range(-1, n_links)])
 
-    rows = joint_targets_rad(table_deg, design)
     n_settle = round(params.settle_s / dt)
     n_walk = round(params.cycles / params.frequency_hz / dt) + 1  # the last cycle's end too
     times = np.arange(n_walk) * dt
     targets = periodic_rows(rows, times * params.frequency_hz)
-
-    # Put the robot down in the first pose, its lowest point 2 mm above the plane.
-    for j, q in zip(servos, rows[0], strict=True):
-        sim.resetJointState(robot, j, q)
-    for j, q in zip(passive, rest, strict=True):
-        sim.resetJointState(robot, j, q)
-    k_spring, c_spring = stable_springs(sim, robot, passive, n_links, k_spring, c_spring, dt)
-    lowest = min(sim.getAABB(robot, j)[0][2] for j in range(-1, n_links))
-    sim.resetBasePositionAndOrientation(robot, (0, 0, 0.002 - lowest), (0, 0, 0, 1))
-    sim.setJointMotorControlArray(robot, passive, p.VELOCITY_CONTROL, forces=[0.0] * len(passive))
-
     stall = [RX28_STALL_TORQUE_NM] * len(servos)
-    slope = params.compliance_slope_units * COMPLIANCE_UNIT_RAD
-    gains = [dt * RX28_MAX_SPEED_RAD_S / slope] * len(servos)
-    ones = [1.0] * len(servos)
-    zeros = [0.0] * len(servos)
 
     q = np.empty((n_walk, len(servos)))
     qdot = np.empty_like(q)
@@ -375,31 +479,11 @@ def _walk(
             shot_steps[step] = step * dt
     frames: list[tuple[float, np.ndarray]] = []
     foot_of = {link: k for k, link in enumerate(feet)}
-
-    def control(goal: np.ndarray) -> None:
-        states = sim.getJointStates(robot, servos + passive)
-        pos = np.array([s[0] for s in states])
-        vel = np.array([s[1] for s in states])
-        now = pos[: len(servos)]
-        command = now + np.clip(goal - now, -slope, slope)
-        sim.setJointMotorControlArray(
-            robot,
-            servos,
-            p.POSITION_CONTROL,
-            targetPositions=command.tolist(),
-            targetVelocities=zeros,
-            forces=stall,
-            positionGains=gains,
-            velocityGains=ones,
-        )
-        spring = -k_spring * (pos[len(servos) :] - rest) - c_spring * vel[len(servos) :]
-        sim.setJointMotorControlArray(robot, passive, p.TORQUE_CONTROL, forces=spring.tolist())
-
     for _ in range(n_settle):
-        control(rows[0])
+        bot.drive(rows[0], stall)
         sim.stepSimulation()
     for n in range(n_walk):
-        control(targets[n])
+        bot.drive(targets[n], stall)
         sim.stepSimulation()
         states = sim.getJointStates(robot, servos)
         q[n] = [s[0] for s in states]
@@ -762,6 +846,169 @@ def contact_sheet(frames: Sequence[np.ndarray], columns: int) -> bytes:
     out = io.BytesIO()
     sheet.save(out, format="PNG", optimize=True)
     return out.getvalue()
+
+
+# --------------------------------------------------------------------------- the CM-700 emulator's robot
+
+
+def cm700_physics(
+    n_servos: int = len(JOINT_NAMES),
+    *,
+    params: SimulateParams | None = None,
+    config: RobotConfig | None = None,
+    max_steps_per_call: int = 3,
+) -> PhysicsHook:
+    """This stage's pybullet robot, moved by the CM-700 emulator's servos (``emulate cm700 --physics``).
+
+    A :class:`models.cm700.PhysicsHook`. The world, the robot (the default
+    design, its joint limits those of ``config``) and the servo model are
+    the walks' (:func:`walk`, module docstring): a servo with a goal is the
+    RX-28 model at the stall torque, one without (NaN: torque off) a free
+    joint (motor force 0); the tail springs act throughout. The robot starts
+    in the servos' zero pose (every servo at 512: spine straight, elbows and
+    knees at their zero offset), its lowest point 2 mm above the plane, and
+    falls from there: nothing holds it until the servos get torque.
+
+    Angles: servo angle ``s`` (0 at 512, CCW positive) is the joint angle
+    ``zero_offset_deg + direction * degrees(s)`` of ``config``
+    (``models.robot``) as the servo turns it (the scapula's relative to its
+    mount, as ik's RX-28 positions are: :func:`models.urdf.servo_angles_deg`),
+    which :func:`models.urdf.servo_targets_rad` turns into the pybullet
+    joint's target; present positions invert the same mapping. Loads are the motors' applied torques over the stall
+    torque at 12 V, signed like the servo angle.
+
+    Time: each call adds ``dt`` and takes as many physics steps
+    (``params.timestep_s``, 1/240 s) as are due, at most
+    ``max_steps_per_call``; a caller stalled for longer loses the rest (the
+    robot's time falls behind the caller's rather than stalling the bus while
+    it catches up). The goals hold over a call's steps. The time not yet
+    simulated (under one step) is made up by reporting the positions moved on
+    by the joints' velocities over it, so that consecutive calls inside one
+    step give a steady speed.
+
+    Args:
+        n_servos: Servos of the emulator: the robot's 26 (Table 7.3).
+        params: World and servo model (default: the stage's defaults).
+        config: Servo zero offsets, directions and joint limits (default:
+            ``models/robot.toml``).
+        max_steps_per_call: Most physics steps one call takes.
+
+    Raises:
+        ConfigError: ``n_servos`` is not 26, ``max_steps_per_call`` below 1, or the
+            servo configuration does not load.
+        SimulationError: pybullet cannot load the URDF.
+    """
+    if n_servos != len(JOINT_NAMES):
+        raise ConfigError(
+            "emulator",
+            "servos",
+            f"the simulate stage's robot has {len(JOINT_NAMES)} servos (Table 7.3), not {n_servos}",
+            hint=f"run --physics with --servos {len(JOINT_NAMES)}",
+        )
+    if max_steps_per_call < 1:
+        raise ConfigError("cm700 physics", "max_steps_per_call", f"{max_steps_per_call} is below 1")
+    import pybullet as p  # here, not at the top: importing it prints its build time
+    from pybullet_utils.bullet_client import BulletClient
+
+    params = params or SimulateParams()
+    config = config or load_robot_config()
+    design = params.design.model_copy(update={"robot_config": config})
+    joints = [config.joint(name) for name in JOINT_NAMES]
+    mapping = _ServoMapping(
+        design,
+        np.array([j.zero_offset_deg for j in joints]),
+        np.array([j.direction for j in joints], dtype=float),
+    )
+    with _stdout_to_stderr():  # pybullet's connect prints "argv[0]=" where the emulator's path goes
+        sim = BulletClient(connection_mode=p.DIRECT)
+    robot = _put_down(sim, p, design, params, mapping.targets_rad(np.zeros(len(JOINT_NAMES))))
+    return _EmulatedRobot(robot, mapping, params.timestep_s, max_steps_per_call)
+
+
+@contextlib.contextmanager
+def _stdout_to_stderr() -> Iterator[None]:
+    """Send what is written to file descriptor 1 (C code's stdout too) to stderr meanwhile."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+@dataclass(frozen=True)
+class _ServoMapping:
+    """Servo angles [rad from 512] <-> the robot's URDF joint positions [rad] (:func:`cm700_physics`).
+
+    Attributes:
+        design: The robot.
+        zero_deg: (26,) joint angle at which each servo reads 512 [deg].
+        sign: (26,) +1 / -1: the servo's mounting direction.
+    """
+
+    design: RobotDesign
+    zero_deg: np.ndarray
+    sign: np.ndarray
+
+    def targets_rad(self, servo_rad: np.ndarray) -> np.ndarray:
+        """(26,) servo angles [rad], finite -> (26,) URDF joint positions [rad]."""
+        return servo_targets_rad(self.zero_deg + self.sign * np.degrees(servo_rad))
+
+    def servo_rad(self, q_rad: np.ndarray) -> np.ndarray:
+        """(26,) URDF joint positions [rad] -> (26,) servo angles [rad]: the inverse of :meth:`targets_rad`."""
+        offset_deg = np.degrees(servo_targets_rad(np.zeros(len(q_rad))))
+        return np.radians(self.sign * (np.degrees(q_rad) - offset_deg - self.zero_deg))
+
+
+class _EmulatedRobot:
+    """The hook :func:`cm700_physics` returns (see there)."""
+
+    def __init__(
+        self, robot: _Robot, mapping: _ServoMapping, timestep_s: float, max_steps: int
+    ) -> None:
+        self._robot = robot
+        self._mapping = mapping
+        self._timestep_s = timestep_s
+        self._max_steps = max_steps
+        self._lag_s = 0.0  # time due but not yet simulated [s]
+        self._q_rad, self._qdot_rad_s, _ = self._joint_states()
+        self._loads = np.zeros(len(robot.servos))
+
+    def __call__(self, goal_positions_rad: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Advance by ``dt`` [s] toward (26,) servo goals [rad] (NaN: free); (26,) positions, loads."""
+        robot, mapping = self._robot, self._mapping
+        goals = np.asarray(goal_positions_rad, dtype=float)
+        if goals.shape != (len(robot.servos),):
+            raise SimulationError(
+                "cm700 physics", f"goal positions of shape {goals.shape}, expected (26,)"
+            )
+        self._lag_s += dt
+        due = math.floor(self._lag_s / self._timestep_s + 1e-9)  # 1e-9: sums of 1/240
+        self._lag_s = max(0.0, self._lag_s - due * self._timestep_s)  # beyond the cap: lost
+        steps = min(due, self._max_steps)
+        if steps:
+            free = np.isnan(goals)
+            targets = mapping.targets_rad(np.where(free, mapping.servo_rad(self._q_rad), goals))
+            forces = np.where(free, 0.0, RX28_STALL_TORQUE_NM).tolist()
+            for _ in range(steps):
+                robot.drive(targets, forces)
+                robot.sim.stepSimulation()
+            self._q_rad, self._qdot_rad_s, torque = self._joint_states()
+            # a motor of force 0 keeps reporting its last torque: a free joint's is 0
+            self._loads = np.where(free, 0.0, mapping.sign * torque / RX28_STALL_TORQUE_NM)
+        present = mapping.servo_rad(self._q_rad + self._qdot_rad_s * self._lag_s)
+        return present, self._loads.copy()
+
+    def _joint_states(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(26,) servo joints' positions [rad], velocities [rad/s], motor torques [N m]."""
+        states = self._robot.sim.getJointStates(self._robot.body, self._robot.servos)
+        return (
+            np.array([s[0] for s in states]),
+            np.array([s[1] for s in states]),
+            np.array([s[3] for s in states]),
+        )
 
 
 # --- stage binding -----------------------------------------------------------

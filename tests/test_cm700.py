@@ -17,6 +17,7 @@ from support import procs
 from models import rx28
 from models.cm700 import (
     OVERLOAD_TIME_S,
+    STEP_INTERVAL_S,
     THERMAL_CAPACITY_J_PER_K,
     THERMAL_RESISTANCE_K_PER_W,
     WINDING_RESISTANCE_OHM,
@@ -118,6 +119,41 @@ def test_servos_move_in_real_time(rig: Rig) -> None:
     after_read = time.monotonic()
     per_s = speed_deg_s * rx28.UNITS_PER_DEG
     assert per_s * (before_read - after_write) - 1 <= moved <= per_s * (after_read - before) + 1
+
+
+def test_servos_move_in_real_time_while_the_bus_is_busy(rig: Rig) -> None:
+    """Back-to-back reads do not hold the servos back: each reads where the servo is, a step old."""
+    _, bus = rig(realtime=True)
+    _torque_on(bus, 0)
+    per_s = rx28.rpm_to_deg_s(rx28.speed_units_to_rpm(100)) * rx28.UNITS_PER_DEG
+    before = time.monotonic()
+    bus.write(0, 30, _word("goal_position", 1000) + _word("moving_speed", 100))
+    after_write = time.monotonic()
+    stale_s = STEP_INTERVAL_S + 0.01  # a step's interval, plus the step and the host's latency
+    while (start := time.monotonic()) - after_write < 0.3:
+        moved = _read(bus, 0, "present_position") - 512
+        end = time.monotonic()
+        assert per_s * (start - after_write - stale_s) - 1 <= moved <= per_s * (end - before) + 1
+    assert moved > per_s * 0.25
+
+
+def test_replies_keep_the_wire_time(rig: Rig) -> None:
+    """No reply arrives sooner than the bytes before it, its request and itself cross the wire."""
+    _, bus = rig(realtime=True)
+    for i in range(26):
+        bus.write(i, 5, b"\x00")  # return delay 0
+    read_s = dxl.packet_time_s(8 + 6 + rx28.FEEDBACK_SIZE, BAUD)  # 250 us at 1 Mbps
+    for _ in range(3):
+        start = time.perf_counter()
+        bus.read_feedback(range(26))
+        assert time.perf_counter() - start >= 26 * read_s
+    goals = {i: _word("goal_position", 512) for i in range(26)}
+    for servo_id in range(26):
+        start = time.perf_counter()
+        bus.sync_write(30, goals)  # unanswered, but it holds the wire for 860 us
+        bus.read_feedback([servo_id])
+        elapsed = time.perf_counter() - start
+        assert elapsed >= dxl.packet_time_s(dxl.sync_write_bytes(26, 2), BAUD) + read_s
 
 
 def test_status_return_levels(rig: Rig) -> None:
@@ -365,9 +401,11 @@ class _LaggingRobot:
     def __init__(self, n: int) -> None:
         self.positions = np.zeros(n)
         self.goals: list[np.ndarray] = []
+        self.dts: list[float] = []
 
     def __call__(self, goal_positions_rad: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         self.goals.append(goal_positions_rad.copy())
+        self.dts.append(dt)
         driven = ~np.isnan(goal_positions_rad)
         gap = np.where(driven, goal_positions_rad - self.positions, 0.0)
         self.positions = self.positions + 0.5 * gap
@@ -387,6 +425,18 @@ def test_physics_hook_replaces_the_kinematics(rig: Rig) -> None:
     (fb,) = bus.read_feedback([1])
     assert fb.position_deg == pytest.approx(150.0 + math.degrees(robot.positions[1]), abs=0.3)
     assert fb.load_fraction == pytest.approx(min(1.0, goals[1]), abs=1e-3)
+
+
+def test_realtime_steps_come_at_a_bounded_rate(rig: Rig) -> None:
+    """However many requests come, the servos advance every STEP_INTERVAL_S at most, and do advance."""
+    robot = _LaggingRobot(4)
+    _, bus = rig(n_servos=4, realtime=True, physics=robot)
+    start = time.monotonic()
+    while time.monotonic() - start < 0.2:
+        bus.read_feedback(range(4))
+    elapsed = time.monotonic() - start
+    assert min(robot.dts) >= STEP_INTERVAL_S
+    assert 10 <= len(robot.dts) <= elapsed / STEP_INTERVAL_S + 2
 
 
 def test_feedback_sweep_takes_the_wire_time_at_57600(rig: Rig) -> None:
@@ -432,13 +482,38 @@ def test_cli_serves_until_ctrl_c() -> None:
     assert "stopped" in err and "Traceback" not in err
 
 
-def test_cli_physics_needs_the_simulate_stage() -> None:
-    """--physics without the simulate stage's hook is one clear line and exit code 2."""
+def test_cli_physics_moves_the_simulated_robot() -> None:
+    """--physics: the device path comes first, a servo reaches its goal, the limp robot falls, 130."""
+    proc = procs.spawn("emulate", "cm700", "--physics")
+    assert proc.stdout is not None
+    line = proc.stdout.readline()
+    assert line.startswith("CM-700 emulator: 26 RX-28 on /dev/pts/"), (line, proc.poll())
+    device = line.split(" on ")[1].split(" at ")[0]
+    with DynamixelBus(device, BAUD) as bus:
+        assert [bus.ping(i) for i in range(26)] == [rx28.MODEL_NUMBER] * 26
+        bus.write(BROADCAST_ID, 24, b"\x01")  # torque on: the robot stands in the zero pose
+        bus.write(13, 30, _word("goal_position", 572))  # left shoulder yaw, 17.6 degrees
+        deadline = time.monotonic() + 5.0
+        while abs(_read(bus, 13, "present_position") - 572) > 1 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert abs(_read(bus, 13, "present_position") - 572) <= 4  # within the compliance slope
+        bus.write(BROADCAST_ID, 24, b"\x00")
+        time.sleep(0.5)  # torque off: the robot collapses, its joints pushed by its weight
+        limp = [fb.position_units for fb in bus.read_feedback(range(26))]
+        assert max(abs(units - 512) for units in limp) > 50, limp
+    os.kill(proc.pid, signal.SIGINT)
+    code, _, err = procs.finish(proc, 30)
+    assert code == 130, err
+    assert "stopped" in err and "Traceback" not in err
+
+
+def test_cli_physics_needs_the_robots_26_servos() -> None:
+    """--physics with 3 servos is one clear line naming the 26 and exit code 2."""
     proc = subprocess.run(
-        [sys.executable, "-m", "pipeline.cli", "emulate", "cm700", "--physics"],
+        [sys.executable, "-m", "pipeline.cli", "emulate", "cm700", "--physics", "--servos", "3"],
         capture_output=True,
         text=True,
         timeout=60,
     )
     assert proc.returncode == 2
-    assert "needs the simulate stage's robot" in proc.stderr and "Traceback" not in proc.stderr
+    assert "has 26 servos" in proc.stderr and "Traceback" not in proc.stderr

@@ -10,6 +10,7 @@ from scipy.spatial.transform import Rotation
 from test_analyze import VIDEOS, skeleton_from_truth
 
 from models.robot import DEFAULT_CONFIG_PATH, JOINT_NAMES, SERVOS, RobotConfig, load_robot_config
+from models.urdf import RobotDesign, joint_targets_rad, shoulder_reference_heading_rad
 from pipeline.errors import ConfigError
 from schemas.robot import table_csv
 from stages.analyze import AnalyzeParams, analyze_video, roll_yaw_pitch_deg
@@ -202,6 +203,22 @@ def test_servo_units_zero_range_and_clipping() -> None:
     assert units[1, 0] == 512 - round(30 * 1023 / 300)
     assert clipped[2, 1] and clipped_deg[2, 1] == 90.0 and clipped.sum() == 1
     assert units.min() >= 0 and units.max() <= 1023
+
+
+def test_scapula_positions_are_relative_to_the_servos_mount() -> None:
+    """The scapula servo sits on segment 0 but its angle is taken from the j2-j4 line: its
+    RX-28 positions carry that line's heading (the angles keep the thesis's convention), and
+    the URDF joint the simulation drives is exactly those positions' angle."""
+    table = lookup_table(_walk_result(), IkParams())
+    k = JOINT_NAMES.index("scapula")
+    spine = np.asarray(table.angles_deg)[:, 1:11]
+    design = RobotDesign(joint_positions=table.joint_positions)
+    heading = np.degrees(shoulder_reference_heading_rad(spine, design))
+    assert np.ptp(heading) > 5.0  # the bundled walk bends the trunk: the case matters
+    servo_deg = (np.asarray(table.units)[:, k] - 512) * 300 / 1023
+    assert np.abs(servo_deg - (table.angles_deg[:, k] + heading)).max() <= 0.5 * 300 / 1023
+    urdf = joint_targets_rad(np.asarray(table.angles_deg), design)[:, k]
+    assert np.abs(np.degrees(urdf) - servo_deg).max() <= 0.5 * 300 / 1023
 
 
 def test_modulation() -> None:

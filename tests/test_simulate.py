@@ -1,15 +1,22 @@
-"""Simulate: the URDF robot walks its tables in pybullet (DIRECT): direction, turning, torque, determinism."""
+"""Simulate: the URDF robot walks its tables in pybullet (DIRECT): direction, turning, torque,
+determinism; the same robot as the CM-700 emulator's physics."""
 
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 from test_analyze import skeleton_from_truth
 
-from models.robot import JOINT_NAMES
+from models import rx28
+from models.cm700 import Cm700Emulator
+from models.robot import JOINT_NAMES, SERVOS
+from models.urdf import RX28_MAX_SPEED_RAD_S
+from pipeline.dynamixel import BROADCAST_ID, Instruction, InstructionPacket, parse_packet
+from pipeline.errors import ConfigError
 from schemas.robot import LookupTable
 from schemas.simulate import SimulationRun
 from stages.analyze import AnalyzeParams, analyze_video
@@ -18,6 +25,7 @@ from stages.simulate import (
     SimulateParams,
     SimulationError,
     _rpy_tilt,
+    cm700_physics,
     debounce,
     periodic_rows,
     simulate_table,
@@ -118,3 +126,91 @@ def test_roll_pitch_tilt_match_scipy() -> None:
     assert np.allclose(ours[:, 0], zyx[:, 2]) and np.allclose(ours[:, 1], zyx[:, 1])
     up = rotation.apply([0.0, 0.0, 1.0])
     assert np.allclose(ours[:, 2], np.arccos(up[:, 2]))
+
+
+_LIMBS = np.array([servo.group in ("forelimb", "hindlimb") for servo in SERVOS])
+_STEP_S = 1 / 240
+
+
+def _hold(
+    hook: Callable[[np.ndarray, float], tuple[np.ndarray, np.ndarray]],
+    goals: np.ndarray,
+    seconds: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Call the hook every physics step for ``seconds`` (> 0) with the same goals; its last answer."""
+    for _ in range(round(seconds / _STEP_S)):
+        answer = hook(goals, _STEP_S)
+    return answer
+
+
+def test_cm700_physics_answers_26_finite_positions_and_loads() -> None:
+    """The limp robot in its zero pose: (26,) finite positions [rad] near 0 and loads."""
+    hook = cm700_physics(26)
+    positions, loads = hook(np.full(26, np.nan), 0.0)
+    assert np.allclose(positions, 0.0, atol=1e-9) and np.allclose(loads, 0.0)
+    positions, loads = _hold(hook, np.full(26, np.nan), 0.1)
+    assert positions.shape == loads.shape == (26,)
+    assert np.isfinite(positions).all() and np.isfinite(loads).all()
+
+
+def test_cm700_physics_holds_a_pose() -> None:
+    """Goals held at a pose: within 2 degrees of it after 2 s, the limbs carrying the robot."""
+    rng = np.random.default_rng(1)
+    pose = np.radians(np.where(_LIMBS, rng.uniform(-25, 25, 26), rng.uniform(-5, 5, 26)))
+    positions, loads = _hold(cm700_physics(26), pose, 2.0)
+    assert np.degrees(np.abs(positions - pose))[_LIMBS].max() < 2.0
+    assert np.degrees(np.abs(positions - pose)).max() < 2.0
+    pitch = [JOINT_NAMES.index(f"{side}_hip_pitch") for side in ("left", "right")]
+    assert np.abs(loads[pitch]).max() > 0.02  # the hips hold the robot's weight
+
+
+def test_cm700_physics_nan_goal_is_a_free_joint() -> None:
+    """A raised forearm held at 0 stays there; with a NaN goal it falls, its load 0."""
+    hook = cm700_physics(26)
+    pose = np.zeros(26)
+    pose[JOINT_NAMES.index("left_shoulder_pitch")] = np.radians(40.0)  # lifts the left forelimb
+    elbow = JOINT_NAMES.index("left_elbow")
+    positions, _ = _hold(hook, pose, 1.0)
+    assert abs(np.degrees(positions[elbow])) < 2.0
+    free = pose.copy()
+    free[elbow] = np.nan
+    positions, loads = _hold(hook, free, 1.0)
+    assert abs(np.degrees(positions[elbow])) > 20.0 and loads[elbow] == 0.0
+
+
+def test_cm700_physics_takes_a_bounded_number_of_steps() -> None:
+    """A call after a long stall takes max_steps_per_call steps and drops the rest of the time."""
+    hook = cm700_physics(26, max_steps_per_call=2)
+    goals = np.zeros(26)
+    goals[0] = np.radians(30.0)  # the neck: 30 degrees take the servo model 0.1 s at least
+    positions, _ = hook(goals, 1.0)
+    assert 0.0 < positions[0] <= 2 * _STEP_S * RX28_MAX_SPEED_RAD_S * 1.05
+    assert np.allclose(hook(goals, 0.0)[0], positions)  # nothing left due
+
+
+def test_cm700_physics_wants_the_robots_26_servos() -> None:
+    """The emulator's robot has Table 7.3's 26 servos: 3 is a configuration error."""
+    with pytest.raises(ConfigError, match="has 26 servos"):
+        cm700_physics(3)
+
+
+def test_emulator_moves_a_servo_through_the_physics() -> None:
+    """Stepped by hand, the emulator's servo reaches a written goal in pybullet, loaded by gravity."""
+    emulator = Cm700Emulator(26, physics=cm700_physics(26), realtime=False)
+
+    def write(servo_id: int, address: int, data: bytes) -> None:
+        packet = InstructionPacket(servo_id, Instruction.WRITE_DATA, bytes((address,)) + data)
+        emulator.respond(packet)
+
+    write(BROADCAST_ID, 24, b"\x01")  # torque on: every servo holds the zero pose
+    write(13, 30, rx28.encode("goal_position", 572))  # left shoulder yaw, 17.6 degrees
+    emulator.step(_STEP_S)
+    start = emulator.servo(13).get("present_position")
+    for _ in range(120):
+        emulator.step(_STEP_S)
+    assert start < 530 and abs(emulator.servo(13).get("present_position") - 572) <= 1
+    ((reply, _),) = emulator.respond(InstructionPacket(13, Instruction.READ_DATA, bytes((36, 2))))
+    position = rx28.decode("present_position", parse_packet(reply, "status").params)
+    assert position == emulator.servo(13).get("present_position")
+    pitch = emulator.servo(JOINT_NAMES.index("left_hip_pitch"))
+    assert abs(rx28.to_physical("present_load", pitch.get("present_load"))) > 0.02

@@ -13,7 +13,7 @@ from pybullet_utils.bullet_client import BulletClient
 from pydantic import ValidationError
 from scipy.spatial.transform import Rotation
 
-from models.robot import JOINT_NAMES, RobotConfig, default_joint
+from models.robot import JOINT_NAMES, TABLE_4_1, RobotConfig, default_joint
 from models.urdf import (
     BASE_LINK,
     DEFAULT_DESIGN,
@@ -46,7 +46,7 @@ from models.urdf import (
     write_urdf,
 )
 from stages.analyze import UP, girdle_frame, in_girdle, signed_angle_deg, spine_angles_deg
-from stages.ik import TABLE_4_1, forelimb_fk, hindlimb_fk
+from stages.ik import forelimb_fk, hindlimb_fk
 
 RNG = np.random.default_rng(2026)
 SPINE = slice(0, 11)
