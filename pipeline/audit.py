@@ -150,32 +150,40 @@ def reproduce_stage(spec: StageSpec, recorded: Recorded) -> StageReproduction:
     return done("differs", differing, "; ".join(notes))
 
 
-def reproduce(
-    recorded: Recorded,
-    only: Sequence[str] | None = None,
-    progress: Callable[[str], None] = lambda stage: None,
-) -> list[StageReproduction]:
-    """Every deterministic stage the recording holds an index of (or those in ``only``), re-run.
+def deterministic_stages(recorded: Recorded, only: Sequence[str] | None = None) -> list[StageSpec]:
+    """The deterministic stages the recording holds an index of, in graph order (or those in ``only``).
 
     Raises:
-        PipelineError: ``only`` names a stage that is not deterministic or not recorded.
+        PipelineError: ``only`` names a stage that is unknown, not deterministic or not recorded.
     """
-    chosen = []
-    for spec in graph.specs():
-        recorded_here = spec.name in recorded.indexes
-        if only is not None and spec.name in only:
-            if not spec.deterministic or not recorded_here:
-                why = "is not deterministic" if recorded_here else "is not in the recording"
-                raise PipelineError(
-                    f"--stages: '{spec.name}' {why}",
-                    hint="deterministic stages recorded: "
-                    + ", ".join(s for s in recorded.indexes if graph.load(s).deterministic),
-                )
-            chosen.append(spec)
-        elif only is None and spec.deterministic and recorded_here:
-            chosen.append(spec)
+    known = {spec.name: spec for spec in graph.specs()}
+    recorded_here = [
+        name for name, spec in known.items() if spec.deterministic and name in recorded.indexes
+    ]
+    for name in only or ():
+        if name not in recorded_here:
+            why = (
+                "is not a stage"
+                if name not in known
+                else "is not deterministic"
+                if not known[name].deterministic
+                else "is not in the recording"
+            )
+            raise PipelineError(
+                f"--stages: '{name}' {why}",
+                hint=f"deterministic stages recorded: {', '.join(recorded_here)}",
+            )
+    return [known[name] for name in recorded_here if only is None or name in only]
+
+
+def reproduce(
+    recorded: Recorded,
+    specs: Sequence[StageSpec],
+    progress: Callable[[str], None] = lambda stage: None,
+) -> list[StageReproduction]:
+    """Each of ``specs`` (see :func:`deterministic_stages`) re-run on the recording's inputs."""
     results = []
-    for spec in chosen:
+    for spec in specs:
         progress(spec.name)
         results.append(reproduce_stage(spec, recorded))
     return results

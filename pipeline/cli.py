@@ -375,7 +375,7 @@ def _recording_path(run: str, runs_dir: Path) -> Path:
     path = Path(run)
     if path.is_dir():
         path = path / "recording.mcap"
-    elif not path.is_file():
+    elif not path.is_file() and len(path.parts) == 1 and path.suffix != ".mcap":
         path = runs_dir / run / "recording.mcap"
     if not path.is_file():
         raise RecordingError(
@@ -414,7 +414,7 @@ def audit(
     """Audit a recording: servo feedback against the deployed table, and every deterministic
     stage re-run on its recorded inputs with its hashes compared. Exit 1 when it fails.
 
-    Thresholds are the [replay] section of the config (e.g. --set replay.max_rms_deg=2).
+    Thresholds are the \\[replay] section of the config (e.g. --set replay.max_rms_deg=2).
     Example: [bold]salamander audit runs/a[/] or [bold]salamander audit runs/a/recording.mcap --no-rerun[/].
     """
     import json
@@ -426,6 +426,7 @@ def audit(
     path = _recording_path(run, runs_dir)
     cfg = load_config(config, tuple(set_ or ()))
     recorded = au.read_recording(path)
+    chosen = au.deterministic_stages(recorded, tuple(stages.split(",")) if stages else None)
     report = au.feedback_audit(recorded, thresholds_of(cfg.replay))  # type: ignore[attr-defined]
     failures: list[str] = []
     in_run = None
@@ -443,9 +444,8 @@ def audit(
             failures.append("feedback: " + "; ".join(report.reasons))
     reproductions = None
     if rerun:
-        only = tuple(stages.split(",")) if stages else None
         out.print("re-running the deterministic stages on their recorded inputs:")
-        reproductions = au.reproduce(recorded, only)
+        reproductions = au.reproduce(recorded, chosen)
         for r in reproductions:
             differing = (
                 f" ({', '.join(r.differing[:4])}{', …' if len(r.differing) > 4 else ''})"
