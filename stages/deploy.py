@@ -407,7 +407,10 @@ def check_servos(bus: DynamixelBus, ids: Sequence[int], names: Sequence[str]) ->
     Raises:
         DeployError: Servos that do not answer, answer garbage, or are not RX-28s.
     """
-    missing, garbled, failing, wrong = [], [], [], []
+    missing: list[str] = []
+    garbled: list[str] = []
+    failing: list[str] = []
+    wrong: list[str] = []
     for servo_id, name in zip(ids, names, strict=True):
         label = f"{servo_id} ({name})"
         for attempt in range(SET_UP_ATTEMPTS):
