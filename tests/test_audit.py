@@ -6,8 +6,9 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+from support.tables import table_of
 
-from models.robot import CENTRE_UNITS, JOINT_NAMES, UNITS_PER_DEG
+from models.robot import CENTRE_UNITS, JOINT_NAMES
 from pipeline.dynamixel import ErrorFlags
 from pipeline.figures import Section
 from schemas.audit import AuditReport, AuditThresholds
@@ -39,26 +40,8 @@ def _table(n_rows: int = 60, frequency_hz: float = 0.6) -> LookupTable:
     amplitude_deg = np.linspace(8.0, 20.0, N_SERVOS)
     angles = amplitude_deg * np.sin(phase + np.arange(N_SERVOS) * 0.4)
     angles[:, STILL] = 3.0
-    return LookupTable(
-        source="synthetic",
-        gait="walking",
-        frequency_hz=frequency_hz,
-        backward=False,
-        turn_deg=0.0,
-        n_frames=n_rows,
-        times_s=np.arange(n_rows) / (n_rows * frequency_hz),
-        joint_names=JOINT_NAMES,
-        joint_positions=tuple(np.linspace(0.05, 0.95, 10)),
-        ids=np.arange(N_SERVOS),
-        angles_deg=angles,
-        units=np.rint(CENTRE_UNITS + angles * UNITS_PER_DEG).astype(np.int64),
-        limit_units=np.tile([0, 1023], (N_SERVOS, 1)),
-        clipped_joints=(),
-        clipped_fraction=np.zeros(N_SERVOS),
-        smoothing="periodic",
-        smoothing_rms_deg=np.zeros(N_SERVOS),
-        cycles=4,
-    )
+    limits = np.tile([0, 1023], (N_SERVOS, 1))
+    return table_of(angles, frequency_hz=frequency_hz, source="synthetic", limits=limits)
 
 
 def _plan(table: LookupTable, feedback_per_tick: int = N_SERVOS) -> DeployPlan:
