@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import threading
@@ -109,10 +110,17 @@ def run(
     cfg = load_config(config, tuple(set_ or ()), extra)
     bus = _bus(cfg, listen, connect, joining=False)
     cfg = cfg.model_copy(update={"bus": bus})
-    orch = Orchestrator(cfg, run_id or new_run_id(), runs_dir, until, out)
-    summary = orch.run()
+    from pipeline.errors import StageFailed
     from pipeline.report import build_report
 
+    orch = Orchestrator(cfg, run_id or new_run_id(), runs_dir, until, out)
+    try:
+        summary = orch.run()
+    except StageFailed:
+        # What the stages before the failure made is worth a look (a failed audit's plots).
+        with contextlib.suppress(PipelineError):
+            err.print(f"report of what was recorded: {build_report(orch.recording)}")
+        raise
     summary["report"] = str(build_report(Path(summary["recording"])))
     print_summary(summary, out)
 
