@@ -211,3 +211,18 @@ def test_error_bit_mid_stream_stops_and_keeps_every_tick(emulated) -> None:
     bits = np.concatenate([c.error_bits for c in chunks])
     assert bits[-1, 6] & ErrorFlags.OVERHEATING
     assert 0 < result.cycles_completed < 2
+
+
+def test_temperature_limit_stops_streaming(emulated) -> None:
+    """Servos at 30 degC against a 29 degC limit: the first reading stops deploy, named."""
+    _, bus = emulated()
+    with pytest.raises(dp.DeployStopped, match=r"servo 0 \(neck\) is at 30 degC, above the 29"):
+        _deploy(bus, temperature_limit_c=29.0)
+
+
+def test_supply_outside_the_range_stops(emulated) -> None:
+    """A 12 V supply against a 12.5..16 V range: the servos flag it themselves once the limits
+    are written, and deploy stops before streaming, naming the bit."""
+    _, bus = emulated()
+    with pytest.raises(dp.DeployError, match=r"servo 0 \(neck\) reports input voltage"):
+        _deploy(bus, voltage_range_v=(12.5, 16.0))

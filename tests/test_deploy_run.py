@@ -238,3 +238,28 @@ def test_a_port_that_cannot_open_is_named(finished_run, tmp_path: Path) -> None:
     assert code == 1 and "serial port /dev/nowhere:" in err and "Traceback" not in err, err
     _, result, _ = _deploy_artifacts(started.recording)
     assert result is not None and result.stop_reason == "bus"
+
+
+def test_replay_stage_audits_a_recording_replayed_over_zenoh(finished_run, tmp_path: Path) -> None:
+    """The replay stage as its own process on the run's deployment replayed under a new run id:
+    the same report, byte for byte, as the run's own audit."""
+    folder = finished_run[0]
+    endpoint = zbus.free_endpoint()
+    out = tmp_path / "r.mcap"
+    recorder = procs.recorder("r", out, endpoint)
+    replay = procs.spawn(
+        "replay", str(folder / "recording.mcap"), "--fast", "--topics", "salamander/*/[id][ke]*",
+        "--as-run", "r", "--hold", "120", "--connect", endpoint,
+    )  # fmt: skip
+    stage = procs.spawn(
+        "stage", "replay", "--run", "r", "--connect", endpoint, "--station", procs.STATION,
+        "--set", "run.linger_s=10",
+    )  # fmt: skip
+    code, stdout, err = procs.finish(stage, 120)
+    procs.stop(replay)
+    procs.stop(recorder, signal.SIGINT)
+    assert code == 0, err
+    assert "run PASS: table 'I1_walk_01'" in stdout
+    again = read_recording(out).data["salamander/r/replay/audit/I1_walk_01"]
+    before = read_recording(folder / "recording.mcap").data["salamander/t/replay/audit/I1_walk_01"]
+    assert split_envelope(again, "r")[1] == split_envelope(before, "t")[1]
