@@ -25,6 +25,7 @@ The client is not thread-safe: one :class:`DynamixelBus` per port and thread.
 from __future__ import annotations
 
 import io
+import os
 import select
 import time
 from collections.abc import Iterable, Mapping
@@ -787,25 +788,36 @@ class DynamixelBus:
         # No flush (tcdrain): the reply deadline already counts the request's wire time.
         try:
             self._port.reset_input_buffer()
-            self._port.write(packet)
+            if self._fd is None:
+                self._port.write(packet)
+                return
+            view = memoryview(packet)
+            while view:  # the descriptor itself: pyserial's write adds a select per call
+                view = view[os.write(self._fd, view) :]
         except (serial.SerialException, OSError) as exc:
             raise PortError(self.url, f"writing failed: {exc}") from None
 
     def _receive(self, wanted: int, remaining_s: float) -> bytes:
         """Up to ``wanted`` bytes, waiting at most ``remaining_s`` [s] for the first.
 
-        On a device port this waits in ``select`` on its descriptor: setting
-        pyserial's ``timeout`` instead would reconfigure the port (a
-        ``tcsetattr``) on every read, which costs more than the bytes' wire time.
+        On a device port this waits in ``select`` on its descriptor and reads
+        it: setting pyserial's ``timeout`` instead would reconfigure the port
+        (a ``tcsetattr``) on every read, which costs more than the bytes' wire
+        time, and pyserial's read selects once more.
         """
         try:
             if self._fd is None:
                 self._port.timeout = remaining_s
                 return bytes(self._port.read(wanted))
             ready, _, _ = select.select([self._fd], [], [], remaining_s)
-            return bytes(self._port.read(wanted)) if ready else b""
+            if not ready:
+                return b""
+            data = os.read(self._fd, wanted)
         except (serial.SerialException, OSError) as exc:
             raise PortError(self.url, f"reading failed: {exc}") from None
+        if not data:
+            raise PortError(self.url, "the device reports data but gives none (disconnected?)")
+        return data
 
     def _request(self, packet: bytes, servo_id: int, what: str, reply_params: int) -> StatusPacket:
         """Send ``packet`` and wait for servo ``servo_id``'s status with ``reply_params``
