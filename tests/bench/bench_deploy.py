@@ -7,7 +7,9 @@ and 2, next to the wire's limit for that schedule computed from the packet
 sizes (``bus_limit_hz``), and the time to read all 26 servos once. The
 baseline in the same run is the bare exchange of the same bytes: one
 READ_DATA packet written to the pty and its 17-byte reply read back with
-``os.write``/``select``/``os.read`` and no parsing, 26 times.
+``os.write``/``select``/``os.read`` and no parsing, 26 times; and the floor
+of any emulator on a pty: the same 8 bytes out and 17 back through a process
+that only echoes them, with no wire time at all.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import select
 import statistics
 import sys
 import time
+import tty
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +45,38 @@ def _serve(queue: mp.Queue) -> None:
     queue.put(emulator.start())
     while True:
         time.sleep(1.0)
+
+
+def _echo(queue: mp.Queue) -> None:
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    queue.put(os.ttyname(slave))
+    while True:
+        select.select([master], [], [])
+        os.write(master, os.read(master, 64)[:1] * (6 + rx28.FEEDBACK_SIZE))
+
+
+def pty_floor_s() -> float:
+    """Median round trip of 8 bytes out, 17 back through an echoing process on a pty [s]."""
+    queue: mp.Queue = mp.Queue()
+    echo = mp.Process(target=_echo, args=(queue,), daemon=True)
+    echo.start()
+    fd = os.open(queue.get(timeout=10), os.O_RDWR | os.O_NOCTTY)
+    tty.setraw(fd)
+    trips = []
+    try:
+        for _ in range(2000):
+            start = time.perf_counter()
+            os.write(fd, bytes(8))
+            got = 0
+            while got < 6 + rx28.FEEDBACK_SIZE:
+                select.select([fd], [], [], 1.0)
+                got += len(os.read(fd, 64))
+            trips.append(time.perf_counter() - start)
+    finally:
+        os.close(fd)
+        echo.terminate()
+    return statistics.median(trips)
 
 
 def bare_sweep_s(device: str) -> float:
@@ -99,6 +134,10 @@ def main() -> None:
         figures["baseline_bare_sweep_ms"] = round(1e3 * bare, 2)
         figures["wire_sweep_ms"] = round(1e3 * wire_sweep, 2)
         figures["sweep_over_baseline"] = round(figures["sweep_26_servos_ms"] / (1e3 * bare), 3)
+        floor = pty_floor_s()
+        figures["pty_round_trip_us"] = round(1e6 * floor, 1)
+        exchange = packet_time_s(8 + 6 + rx28.FEEDBACK_SIZE, BAUD)
+        figures["best_possible_over_limit_26_reads"] = round(exchange / (exchange + floor), 3)
         print(json.dumps(figures))
     finally:
         server.terminate()
