@@ -226,3 +226,13 @@ def test_supply_outside_the_range_stops(emulated) -> None:
     _, bus = emulated()
     with pytest.raises(dp.DeployError, match=r"servo 0 \(neck\) reports input voltage"):
         _deploy(bus, voltage_range_v=(12.5, 16.0))
+
+
+def test_release_switches_the_torque_off(emulated) -> None:
+    """on_stop = release: after the last cycle every servo's torque is off (free running)."""
+    emulator, bus = emulated()
+    result = _deploy(bus, on_stop="release")[-1]
+    assert result.torque_after == "release"
+    assert [emulator.servo(i).get("torque_enable") for i in range(26)] == [0] * 26
+    held = _deploy(emulated()[1])[-1]
+    assert held.torque_after == "hold"
