@@ -233,6 +233,7 @@ def test_release_switches_the_torque_off(emulated) -> None:
     emulator, bus = emulated()
     result = _deploy(bus, on_stop="release")[-1]
     assert result.torque_after == "release"
+    bus.ping(0)  # answered after the SYNC_WRITE before it has been executed
     assert [emulator.servo(i).get("torque_enable") for i in range(26)] == [0] * 26
     held = _deploy(emulated()[1])[-1]
     assert held.torque_after == "hold"
