@@ -79,6 +79,7 @@ from pipeline.dynamixel import (
     PacketParser,
     StatusPacket,
     packet_time_s,
+    sleep_until,
 )
 from pipeline.errors import ConfigError, PipelineError
 
@@ -115,9 +116,6 @@ never between a request and its reply, so no request waits for a step it
 did not need. A present position (speed, load, ...) read over the bus is
 therefore up to this interval, plus one step's own run time, old: 2 ms
 is 0.7 degrees (2.5 units) at the no-load speed of 359 deg/s (12 V)."""
-SPIN_S = 150e-6
-"""A reply's send time is waited for by spinning over its last stretch [s]: ``time.sleep``
-overshoots by some 60 us, a quarter of a READ_DATA round trip at 1 Mbps."""
 
 
 class PhysicsHook(Protocol):
@@ -859,7 +857,7 @@ class Cm700Emulator:
             for reply, delay_s in self.respond(packet):
                 start = max(received_at + delay_s, wire_free)
                 wire_free = start + len(reply) * byte_s
-                _sleep_until(wire_free)
+                sleep_until(wire_free)
                 self._write(reply)
         return wire_free
 
@@ -882,14 +880,6 @@ class Cm700Emulator:
                 view = view[os.write(self._master, view) :]
             except BlockingIOError:
                 return  # nobody reads the port: the reply is lost, as on an unheard bus
-
-
-def _sleep_until(deadline: float) -> None:
-    """Wait until ``deadline`` [s, monotonic]: sleep, then spin the last :data:`SPIN_S`."""
-    while (remaining := deadline - time.monotonic()) > SPIN_S:
-        time.sleep(remaining - SPIN_S)
-    while time.monotonic() < deadline:
-        pass
 
 
 def main(

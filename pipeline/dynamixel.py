@@ -475,6 +475,19 @@ def reply_timeout_s(
     )
 
 
+SPIN_S = 150e-6
+""":func:`sleep_until` spins this last stretch [s]: ``time.sleep`` overshoots by some 60-100 us,
+a third of a status packet's wire time at 1 Mbps."""
+
+
+def sleep_until(deadline: float) -> None:
+    """Wait until ``deadline`` [s, monotonic]: sleep, then spin the last :data:`SPIN_S`."""
+    while (remaining := deadline - time.monotonic()) > SPIN_S:
+        time.sleep(remaining - SPIN_S)
+    while time.monotonic() < deadline:
+        pass
+
+
 def sync_write_bytes(n_servos: int, data_size: int) -> int:
     """Length of a SYNC_WRITE packet [bytes]: 8 + n (1 + L) (LEN = (L + 1) n + 4)."""
     return 8 + n_servos * (1 + data_size)

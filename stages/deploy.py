@@ -1,10 +1,13 @@
 """Deploy: a lookup table drives the 26 RX-28 servos through the CM-700 (thesis 7.2-7.3).
 
 Pure part: where the table is at a time (:func:`table_rows`), the goals of
-those rows (:func:`goal_units_at`), the slow approach to the first row
-(:func:`approach_goals`), the servo limits from the robot config
-(:func:`angle_limits_units`), the C header for firmware that keeps the
-table on the CM-700 (:func:`c_header`).
+those rows (:func:`goal_units_at`), how fast it may be played
+(:func:`peak_speed_deg_s`, :func:`playable_frequency_hz`), the moving
+speeds of the slow approach to the first row (:func:`approach_speed_units`),
+the set-up writes (:func:`setup_writes`: the angle limits the table carries
+from the robot config) and the plan (:func:`make_plan`,
+:func:`describe_plan`). The C header for firmware that keeps the table on
+the CM-700 is :func:`schemas.robot.table_c_header`.
 
 Bus part (thin, over :class:`pipeline.dynamixel.DynamixelBus`):
 :func:`check_servos` pings IDs 0..25 and reads their model numbers,
@@ -51,6 +54,7 @@ from pipeline.dynamixel import (
     bus_limit_hz,
     ping_packet,
     read_packet,
+    sleep_until,
     sync_write_packet,
     write_packet,
 )
@@ -695,7 +699,7 @@ def stream(
             due = tick * period_s
             now = time.monotonic()
             if period_s and now - start < due:
-                _sleep_until(start + due)
+                sleep_until(start + due)
                 now = time.monotonic()
             elapsed = now - start
             row = min(
@@ -771,11 +775,6 @@ def _finish(bus: DynamixelBus, plan: DeployPlan) -> Literal["hold", "release", "
     except (DynamixelError, OSError):
         return "unknown"
     return "release"
-
-
-def _sleep_until(deadline: float) -> None:
-    while (remaining := deadline - time.monotonic()) > 0:
-        time.sleep(remaining)
 
 
 # -- the port: a device, a URL, or an emulator of our own ----------------------
