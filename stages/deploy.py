@@ -736,7 +736,9 @@ def stream(
         reason, message, interrupt = "interrupted", "stopped by Ctrl-C / SIGTERM", exc
     except DynamixelError as exc:
         reason, message = "bus", f"the bus failed while streaming: {exc.message}"
-    torque_after = _finish(bus, plan)
+    torque_after, unreleased = _finish(bus, plan)
+    if unreleased:
+        message = f"{message}; {unreleased}"
     chunk = log.flush()
     if chunk is not None:
         yield chunk
@@ -766,15 +768,34 @@ def stream(
         )
 
 
-def _finish(bus: DynamixelBus, plan: DeployPlan) -> Literal["hold", "release", "unknown"]:
-    """Hold the pose or switch the torque off, as planned; 'unknown' if the bus is gone."""
+def _finish(
+    bus: DynamixelBus, plan: DeployPlan
+) -> tuple[Literal["hold", "release", "unknown"], str]:
+    """Hold the pose or switch the torque off, as planned.
+
+    A release is read back from every servo (Torque Enable, 24): the READ
+    follows the SYNC_WRITE on the bus, so it sees it executed.
+
+    Returns:
+        ('hold' | 'release' | 'unknown', what went wrong: '' or the servos not confirmed).
+    """
     if plan.on_stop == "hold":
-        return "hold"
+        return "hold", ""
     try:
         bus.sync_write(_ADDRESS["torque_enable"], {int(i): b"\x00" for i in plan.ids})
-    except (DynamixelError, OSError):
-        return "unknown"
-    return "release"
+    except (DynamixelError, OSError) as exc:
+        return "unknown", f"torque not released: {exc}"
+    still_on = []
+    for servo_id, name in zip((int(i) for i in plan.ids), plan.joint_names, strict=True):
+        try:
+            on = _retried(lambda: bus.read(servo_id, _ADDRESS["torque_enable"], 1)).params  # noqa: B023
+        except DynamixelError:
+            on = b"?"
+        if on != b"\x00":
+            still_on.append(f"{servo_id} ({name})")
+    if still_on:
+        return "unknown", f"torque release not confirmed by servos {', '.join(still_on)}"
+    return "release", ""
 
 
 # -- the port: a device, a URL, or an emulator of our own ----------------------

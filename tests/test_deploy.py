@@ -162,9 +162,10 @@ def test_lost_replies_mid_stream_are_tolerated(emulated) -> None:
     assert (status == READ_TIMEOUT).sum() == result.timeouts
 
 
-def _streaming(emulator: Cm700Emulator, bus: DynamixelBus, cycles: int = 2):
+def _streaming(emulator: Cm700Emulator, bus: DynamixelBus, cycles: int = 2, **params):
     table = sine_table()
-    plan = dp.make_plan(table, "ab" * 32, dp.DeployParams(cycles=cycles, approach_s=0.3))
+    settings = dp.DeployParams(cycles=cycles, approach_s=0.3, **params)
+    plan = dp.make_plan(table, "ab" * 32, settings)
     dp.check_servos(bus, list(range(26)), plan.joint_names)
     dp.configure(bus, plan)
     dp.approach(bus, plan, dp.goal_units_at(table.units, np.zeros(1))[0])
@@ -232,8 +233,18 @@ def test_release_switches_the_torque_off(emulated) -> None:
     """on_stop = release: after the last cycle every servo's torque is off (free running)."""
     emulator, bus = emulated()
     result = _deploy(bus, on_stop="release")[-1]
-    assert result.torque_after == "release"
-    bus.ping(0)  # answered after the SYNC_WRITE before it has been executed
+    assert result.torque_after == "release"  # read back from every servo
     assert [emulator.servo(i).get("torque_enable") for i in range(26)] == [0] * 26
     held = _deploy(emulated()[1])[-1]
     assert held.torque_after == "hold"
+
+
+def test_release_not_confirmed_is_said(emulated) -> None:
+    """A servo gone from the bus cannot confirm its release: the torque is 'unknown', named."""
+    emulator, bus = emulated()
+    items = _streaming(emulator, bus, on_stop="release")
+    out = _until_stopped(items, 1, lambda: emulator.servos.pop(8))
+    result = out[-2]
+    assert result.torque_after == "unknown"
+    assert "torque release not confirmed by servos 8 (spine_08)" in result.message
+    assert emulator.servo(7).get("torque_enable") == 0
