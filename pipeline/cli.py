@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import sys
 import threading
 from pathlib import Path
@@ -213,8 +214,13 @@ def record(
 
     bus = _bus(None, listen, connect, joining=True)
     path = out_path or Path("runs") / run / "recording.mcap"
-    count = run_recorder(run, bus, path, station or zbus.station_name())
+    count, clean = run_recorder(run, bus, path, station or zbus.station_name())
     print(f"recorded {count} messages to {path}", flush=True)
+    if not clean:
+        # The file is finished; zenoh's teardown wedged and would hold the exit forever.
+        print("warning: the bus did not close in time; exiting without it", file=sys.stderr)
+        sys.stderr.flush()
+        os._exit(0)
 
 
 @app.command()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import signal
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
@@ -24,6 +25,9 @@ from pipeline.version import code_version
 from schemas.base import Provenance, sha256_hex, split_envelope
 
 STREAM_FLUSH_S = 0.05
+TEARDOWN_S = 5.0
+"""How long the zenoh teardown (undeclaring, closing the session) may take once the file is
+finished [s]: zenoh's undeclare can wedge on a busy runtime, and the recording must not wait."""
 
 
 class Recorder:
@@ -48,6 +52,7 @@ class Recorder:
         self.shapes: dict[str, tuple[Provenance, bytes, bytes]] = {}
         self.error: PipelineError | None = None
         self.dirty = False
+        self.closed = False
         self.session = session
         self.subscriber = session.declare_subscriber(f"{zbus.ROOT}/{run_id}/**", self._on_sample)
         self.store = session.declare_queryable(f"{zbus.ROOT}/{run_id}/**", self._on_get)
@@ -75,7 +80,7 @@ class Recorder:
         published = now if stamp is None else stamp.get_time_as_ntp64().as_nanos()
         provenance, sha = self._provenance(key, data)
         with self.lock:
-            if self.error is not None:
+            if self.error is not None or self.closed:
                 return
             self.writer.write(
                 key,
@@ -131,25 +136,46 @@ class Recorder:
                 self.writer.flush()
                 self.dirty = False
 
-    def close(self) -> int:
-        """Stop listening, finish the file (summary + index); return the message count.
+    def close(self) -> tuple[int, bool]:
+        """Finish the file (summary + index), then stop listening.
+
+        The file is finished first (later messages are dropped), so a zenoh
+        teardown that does not return cannot leave it unfinished; the
+        teardown gets :data:`TEARDOWN_S`.
+
+        Returns:
+            (messages written, whether the teardown finished in time).
 
         Raises:
             PipelineError: A message was refused during the run (after the file is finished).
         """
-        self.subscriber.undeclare()
-        self.store.undeclare()
-        self.acks.undeclare()
         with self.lock:
+            self.closed = True
             self.writer.finish()
             count = self.writer.count
+        clean = bounded(
+            lambda: [e.undeclare() for e in (self.subscriber, self.store, self.acks)], TEARDOWN_S
+        )
         if self.error is not None:
             raise self.error
-        return count
+        return count, clean
 
 
-def run_recorder(run_id: str, bus: zbus.BusConfig, path: Path, station: str) -> int:
-    """Record ``run_id`` until SIGTERM/SIGINT; return the number of messages written."""
+def bounded(teardown: Callable[[], object], timeout_s: float) -> bool:
+    """Run ``teardown`` on a daemon thread; whether it returned within ``timeout_s``."""
+    worker = threading.Thread(target=teardown, name="zenoh-teardown", daemon=True)
+    worker.start()
+    worker.join(timeout_s)
+    return not worker.is_alive()
+
+
+def run_recorder(run_id: str, bus: zbus.BusConfig, path: Path, station: str) -> tuple[int, bool]:
+    """Record ``run_id`` until SIGTERM/SIGINT.
+
+    Returns:
+        (messages written, whether zenoh's teardown finished: if not, the caller
+        should end the process without waiting for it; the file is finished either way).
+    """
     stop = threading.Event()
 
     def _stop(signum: int, frame: FrameType | None) -> None:
@@ -166,9 +192,8 @@ def run_recorder(run_id: str, bus: zbus.BusConfig, path: Path, station: str) -> 
             if recorder.error is not None:
                 break
     finally:
-        token.undeclare()
         try:
-            count = recorder.close()
+            count, clean = recorder.close()
         finally:
-            session.close()
-    return count
+            clean_exit = bounded(lambda: (token.undeclare(), session.close()), TEARDOWN_S)
+    return count, clean and clean_exit
