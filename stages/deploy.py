@@ -226,7 +226,11 @@ class DeployParams(Params):
         50.0, ge=0, description="Ticks per second, one SYNC_WRITE each (0: as fast as the bus goes)"
     )
     feedback_per_tick: int = Field(
-        26, ge=0, le=26, description="Servos read back after each SYNC_WRITE, round robin"
+        13,
+        ge=0,
+        le=26,
+        description="Servos read back after each SYNC_WRITE, round robin (13 at 50 ticks/s: "
+        "every servo 25 times a second, a third of each tick left for a busy host)",
     )
     return_delay_us: float = Field(
         0.0, ge=0, le=508, description="Return delay time written to every servo [us], 2 us steps"

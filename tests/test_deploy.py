@@ -55,14 +55,15 @@ def test_setup_writes_the_plan() -> None:
     packets = [parse_packet(bytes.fromhex(h), "instruction") for h in plan.first_packets_hex]
     assert [p.name for p in packets][:2] == ["PING", "WRITE_DATA"]
     assert packets[-2].name == "SYNC_WRITE" and packets[-1].name == "READ_DATA"
-    assert plan.bus_limit_hz == pytest.approx(1 / (86e-6 * 10 + 26 * (250e-6 + 100e-6)))
+    # SYNC_WRITE of 86 bytes, then 13 reads (the default: half the servos a tick) of 25 bytes
+    assert plan.bus_limit_hz == pytest.approx(1 / (86e-6 * 10 + 13 * (250e-6 + 100e-6)))
 
 
 def test_dry_run_text_names_every_servo_and_packet() -> None:
     plan = dp.make_plan(sine_table(), "ab" * 32, dp.DeployParams())
     text = dp.describe_plan(plan)
     assert "right_knee" in text and "ff ff 00 02 01 fc" in text  # PING of servo 0
-    assert "wire limit 135.9 ticks/s" in text
+    assert "feedback of 13 servos per tick; wire limit 243.3 ticks/s" in text
 
 
 def test_c_header_compiles_and_holds_the_table(tmp_path) -> None:
@@ -102,7 +103,7 @@ def emulated() -> Iterator[callable]:
 
 def _deploy(bus: DynamixelBus, **params) -> list[ServoFeedback | DeployResult]:
     table = sine_table()
-    settings = {"cycles": 1, "approach_s": 0.3, "chunk_s": 0.3, **params}
+    settings = {"cycles": 1, "approach_s": 0.3, "chunk_s": 0.3, "feedback_per_tick": 26, **params}
     plan = dp.make_plan(table, "ab" * 32, dp.DeployParams(**settings))
     dp.check_servos(bus, list(range(26)), plan.joint_names)
     dp.configure(bus, plan)
@@ -164,7 +165,7 @@ def test_lost_replies_mid_stream_are_tolerated(emulated) -> None:
 
 def _streaming(emulator: Cm700Emulator, bus: DynamixelBus, cycles: int = 2, **params):
     table = sine_table()
-    settings = dp.DeployParams(cycles=cycles, approach_s=0.3, **params)
+    settings = dp.DeployParams(cycles=cycles, approach_s=0.3, feedback_per_tick=26, **params)
     plan = dp.make_plan(table, "ab" * 32, settings)
     dp.check_servos(bus, list(range(26)), plan.joint_names)
     dp.configure(bus, plan)
