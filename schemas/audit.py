@@ -50,7 +50,9 @@ class JointAudit(FrozenModel):
     id: int
     joint: str
     readings: int = Field(description="Valid feedback readings")
-    rms_deg: NanFloat = Field(description="RMS of feedback minus command at the reading times [deg]")
+    rms_deg: NanFloat = Field(
+        description="RMS of feedback minus command at the reading times [deg]"
+    )
     max_error_deg: NanFloat = Field(description="Largest |feedback - command| [deg]")
     lag_ms: NanFloat = Field(
         description="Delay of the feedback behind the command that fits best [ms]; NaN when "
@@ -63,7 +65,9 @@ class JointAudit(FrozenModel):
     error_bits: int = Field(description="OR of every error byte this servo sent")
     error_flags: tuple[str, ...] = Field(description="Names of those error bits")
     max_temperature_c: NanFloat = Field(description="Hottest reading [degC]; NaN with no reading")
-    voltage_range_v: tuple[NanFloat, NanFloat] = Field(description="Lowest and highest supply read [V]")
+    voltage_range_v: tuple[NanFloat, NanFloat] = Field(
+        description="Lowest and highest supply read [V]"
+    )
     verdict: Verdict
     reasons: tuple[str, ...] = Field(description="Why it failed (empty when it passed)")
 
@@ -83,6 +87,10 @@ class AuditReport(Payload):
     cycles_planned: int
     loop_rate_hz: float = Field(description="Ticks per second [Hz]")
     late_fraction: float = Field(description="Ticks sent later than thresholds.late_ms [0..1]")
+    skipped_ticks: int = Field(
+        description="Slots of the control rate's schedule that passed without a tick (the host "
+        "was busy; deploy skips them rather than bursting): reported, not judged"
+    )
     joints: tuple[JointAudit, ...] = Field(description="(26,) per servo, in ID order")
     verdict: Verdict
     reasons: tuple[str, ...] = Field(description="Why the run failed (empty when it passed)")

@@ -676,9 +676,11 @@ def stream(
     Each tick sends the goals of the table at the time of sending (rows
     interpolated linearly, :func:`goal_units_at`), then reads
     ``feedback_per_tick`` servos. At ``control_rate_hz`` the ticks are due on
-    a fixed schedule (a late tick is sent at once, the next one is due on
-    the schedule again); at 0 they follow each other as fast as the bus
-    answers. It stops after ``cycles`` cycles (the last goal is the first
+    a fixed schedule of slots; a tick that is late is sent at once, and the
+    slots that passed meanwhile are skipped rather than made up in a burst
+    (the goals are those of the time of sending either way, so a burst
+    would only repeat them). At 0 the ticks follow each other as fast as the
+    bus answers. It stops after ``cycles`` cycles (the last goal is the first
     row again), or on an error bit, a temperature or supply beyond the plan's
     limits, a servo missing ``max_missed_reads`` reads in a row, or Ctrl-C /
     SIGTERM; then holds or releases the torque as planned. Every tick is in
@@ -693,26 +695,27 @@ def stream(
     reason: StopReason = "completed"
     message = f"streamed {plan.cycles} cycles"
     interrupt: BaseException | None = None
-    tick, cursor = 0, 0
+    tick, cursor, slot = 0, 0, 0
     start = time.monotonic()
     last_chunk = start
     elapsed = 0.0
     sweep_s = 0.0  # time spent reading since the last servo's read [s]
     try:
         while True:
-            due = tick * period_s
             now = time.monotonic()
-            if period_s and now - start < due:
-                sleep_until(start + due)
-                now = time.monotonic()
+            if period_s:  # the next slot of the schedule; the ones already past are skipped
+                slot = max(slot, int((now - start) / period_s))
+                if now - start < slot * period_s:
+                    sleep_until(start + slot * period_s)
+                    now = time.monotonic()
             elapsed = now - start
             row = min(
                 table_rows(np.array([elapsed]), plan.frequency_hz, plan.n_rows)[0], total_rows
             )
             goals = goal_units_at(units, np.array([row]))[0]
             bus.sync_write(_ADDRESS["goal_position"], goal_packet(ids, goals))
-            fields = log.tick(tick, elapsed, due if period_s else elapsed, row, goals)
-            tick += 1
+            fields = log.tick(tick, elapsed, slot * period_s if period_s else elapsed, row, goals)
+            tick, slot = tick + 1, slot + 1
             for _ in range(plan.feedback_per_tick):
                 k = cursor % len(ids)
                 cursor += 1

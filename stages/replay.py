@@ -433,6 +433,10 @@ def audit_feedback(
 
     late = run.command_time_s - run.scheduled_time_s > thresholds.late_ms / 1e3
     late_fraction = float(late.mean()) if ticks else 0.0
+    skipped = 0
+    if plan.control_rate_hz > 0 and ticks > 1:  # schedule slots passed without a tick
+        slots = np.rint(np.diff(run.scheduled_time_s) * plan.control_rate_hz).astype(np.int64)
+        skipped = int(np.clip(slots - 1, 0, None).sum())
     span_s = float(run.command_time_s[-1] - run.command_time_s[0]) if ticks else 0.0
     loop_rate_hz = (ticks - 1) / span_s if span_s > 0 else 0.0
     if result is not None:
@@ -473,6 +477,7 @@ def audit_feedback(
         cycles_planned=plan.cycles,
         loop_rate_hz=loop_rate_hz,
         late_fraction=late_fraction,
+        skipped_ticks=skipped,
         joints=joints,
         verdict="fail" if reasons else "pass",
         reasons=tuple(reasons),
@@ -542,6 +547,7 @@ def audit_table(report: AuditReport) -> str:
         f"run {report.verdict.upper()}: table '{report.table}', {report.ticks} ticks at "
         f"{report.loop_rate_hz:.1f} Hz, {report.cycles_completed:.2f} of "
         f"{report.cycles_planned} cycles, {report.late_fraction:.1%} late, "
+        f"{report.skipped_ticks} skipped, "
         f"stop: {report.stop_reason}"
     )
     lines.extend(f"  {reason}" for reason in report.reasons)
@@ -641,6 +647,7 @@ def audit_section(reports: Mapping[str, AuditReport]) -> Section:
             f"{r.loop_rate_hz:.1f}",
             f"{r.cycles_completed:.2f} / {r.cycles_planned}",
             f"{r.late_fraction:.1%}",
+            str(r.skipped_ticks),
             r.stop_reason,
             "; ".join(r.reasons) or "-",
         )
@@ -685,6 +692,7 @@ def audit_section(reports: Mapping[str, AuditReport]) -> Section:
                     "loop rate [Hz]",
                     "cycles",
                     "late ticks",
+                    "skipped ticks",
                     "stop",
                     "reasons",
                 ),

@@ -490,9 +490,9 @@ def _walk(
         qdot[n] = [s[1] for s in states]
         torque[n] = [s[3] for s in states]
         for point in sim.getContactPoints(bodyA=robot, bodyB=plane):
-            k = foot_of.get(point[3])
-            if k is not None:
-                contacts[n, k] = True
+            foot = foot_of.get(point[3])
+            if foot is not None:
+                contacts[n, foot] = True
         if n % every == 0 or n in shot_steps:
             links, base_pos, base_quat, com = _body_state(sim, robot, n_links, masses)
         if n % every == 0:
@@ -509,7 +509,7 @@ def _walk(
             )
         if n in shot_steps:
             frames.append((shot_steps[n], _render(sim, p, com, params.snapshot_size)))
-    t_pose, com, base, quat, axis, orient, foot = (list(c) for c in zip(*poses, strict=True))
+    t_pose, com_at, base, quat, axis, orient, feet_at = (list(c) for c in zip(*poses, strict=True))
     axis_arr = np.asarray(axis)
     return Walk(
         times_s=times,
@@ -519,11 +519,11 @@ def _walk(
         torque_nm=torque,
         contacts=contacts,
         pose_times_s=np.asarray(t_pose),
-        com_m=np.asarray(com),
+        com_m=np.asarray(com_at),
         base_m=np.asarray(base),
         base_quat=np.asarray(quat),
         heading_rad=np.unwrap(np.arctan2(axis_arr[:, 1], axis_arr[:, 0])),
-        feet_m=np.asarray(foot),
+        feet_m=np.asarray(feet_at),
         tilt=np.stack([_rpy_tilt(o) for o in orient]),
         frames=tuple(frames),
         mass_kg=float(masses.sum()),

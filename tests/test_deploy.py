@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import subprocess
+import time
 from collections.abc import Iterator
 
 import numpy as np
@@ -249,3 +250,26 @@ def test_release_not_confirmed_is_said(emulated) -> None:
     assert result.torque_after == "unknown"
     assert "torque release not confirmed by servos 8 (spine_08)" in result.message
     assert emulator.servo(7).get("torque_enable") == 0
+
+
+def test_a_stalled_host_skips_ticks_instead_of_bursting(emulated) -> None:
+    """The host stalls 0.2 s at every chunk: the slots that passed are skipped, so no tick is
+    ever more than about one period late, and the audit counts the skipped ones."""
+    from schemas.audit import AuditThresholds
+    from stages.replay import audit_feedback
+
+    _, bus = emulated()
+    table = sine_table()
+    plan = dp.make_plan(table, "ab" * 32, dp.DeployParams(cycles=1, approach_s=0.3))
+    dp.check_servos(bus, list(range(26)), plan.joint_names)
+    dp.configure(bus, plan)
+    dp.approach(bus, plan, dp.goal_units_at(table.units, np.zeros(1))[0])
+    out = list(dp.stream(bus, table, plan, chunk_s=0.3, progress=lambda f, m: time.sleep(0.2)))
+    chunks, result = [c for c in out if isinstance(c, ServoFeedback)], out[-1]
+    late = np.concatenate([c.command_time_s - c.scheduled_time_s for c in chunks])
+    period = 1 / plan.control_rate_hz
+    assert result.stop_reason == "completed" and late.max() < period + 0.015
+    report = audit_feedback(table, plan, chunks, result, AuditThresholds())
+    assert report.skipped_ticks >= 2 * 9  # at least two stalls of 10 slots each
+    slots = round(result.duration_s * plan.control_rate_hz) + 1  # every slot: sent or skipped
+    assert report.ticks + report.skipped_ticks == pytest.approx(slots, abs=1)
