@@ -31,7 +31,10 @@ class AuditThresholds(FrozenModel):
         0.05, ge=0, le=1, description="Largest fraction of ticks sent later than late_ms"
     )
     late_ms: float = Field(
-        20.0, gt=0, description="A tick sent this long after it was due is late [ms]"
+        20.0,
+        gt=0,
+        description="A tick sent this long after it was due (one period after the previous "
+        "tick) is late [ms]",
     )
     min_cycles_fraction: float = Field(
         1.0,

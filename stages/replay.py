@@ -431,8 +431,15 @@ def audit_feedback(
         for j in range(len(plan.ids))
     )
 
-    late = run.command_time_s - run.scheduled_time_s > thresholds.late_ms / 1e3
-    late_fraction = float(late.mean()) if ticks else 0.0
+    # A tick is late when it came later than one period after the previous one: the servos
+    # waited that much longer for a fresh goal (free-running, the median gap is the period).
+    gaps = np.diff(run.command_time_s)
+    if plan.control_rate_hz > 0:
+        period = 1.0 / plan.control_rate_hz
+    else:
+        period = float(np.median(gaps)) if gaps.size else 0.0
+    late = gaps - period > thresholds.late_ms / 1e3
+    late_fraction = float(late.sum() / ticks) if ticks else 0.0
     skipped = 0
     if plan.control_rate_hz > 0 and ticks > 1:  # schedule slots passed without a tick
         slots = np.rint(np.diff(run.scheduled_time_s) * plan.control_rate_hz).astype(np.int64)

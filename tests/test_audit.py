@@ -109,6 +109,7 @@ def _record(
     }
     if edit is not None:
         edit(arrays)
+        n = len(arrays["tick"])
     unread = arrays["read_status"] != READ_OK
     for name in ("read_time_s", "speed_rpm", "load_fraction", "voltage_v", "temperature_c"):
         arrays[name] = np.where(unread, np.nan, arrays[name])
@@ -293,19 +294,23 @@ def test_cut_short_run_fails() -> None:
 
 
 def test_no_result_and_late_ticks_fail() -> None:
-    """Without a deploy result, and with a tenth of the ticks sent 30 ms late, the run fails."""
+    """Without a deploy result, and with the host missing 2 slots of every 10 (a goal 50 ms after
+    the last, 33 ms after it was due), the run fails; the missed slots are counted."""
     table = _table()
     plan = _plan(table)
 
-    def late_ticks(arrays: dict[str, np.ndarray]) -> None:
-        arrays["scheduled_time_s"] = arrays["scheduled_time_s"].copy()
-        arrays["scheduled_time_s"][::10] -= 0.030
+    def stalls(arrays: dict[str, np.ndarray]) -> None:
+        gone = np.flatnonzero(np.isin(np.arange(len(arrays["tick"])) % 10, (4, 5)))
+        for name, value in arrays.items():
+            arrays[name] = np.delete(value, gone, axis=0)
+        arrays["tick"] = np.arange(len(arrays["tick"]))
 
-    chunks, _ = _record(table, plan, edit=late_ticks)
+    chunks, _ = _record(table, plan, edit=stalls)
     report = audit_feedback(table, plan, chunks, None, AuditThresholds())
     assert report.stop_reason == "none" and report.cycles_completed == pytest.approx(3.0, abs=0.02)
-    assert report.late_fraction == pytest.approx(0.1, abs=0.01)
-    assert any(r.startswith("10.0% of ticks late by > 20 ms") for r in report.reasons)
+    assert report.late_fraction == pytest.approx(1 / 8, abs=0.01)
+    assert report.skipped_ticks == pytest.approx(report.ticks / 4, abs=2)
+    assert any(r.startswith("12.5% of ticks late by > 20 ms") for r in report.reasons)
     assert any(r.startswith("no deploy result recorded") for r in report.reasons)
 
 
