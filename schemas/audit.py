@@ -18,8 +18,11 @@ class AuditThresholds(FrozenModel):
     max_rms_deg: float = Field(
         3.0, gt=0, description="Largest RMS of feedback minus command (at the same time) [deg]"
     )
-    max_error_deg: NanFloat = Field(
-        10.0, gt=0, description="Largest |feedback - command| at any reading [deg]"
+    max_error_deg: float = Field(
+        20.0,
+        gt=0,
+        description="Largest |feedback - command| at any reading [deg]; a host that streams "
+        "the table pauses now and then: 60 ms on a joint turning 270 deg/s is 16 deg",
     )
     max_lag_ms: float = Field(
         60.0, gt=0, description="Largest delay of the feedback behind the command [ms]"

@@ -76,8 +76,10 @@ from schemas.simulate import SimulationRun
 SERVO_TEMPERATURE_MARGIN_C = 10.0
 """The servos' own temperature limit (11) is written this far above deploy's stop [degC]:
 their alarm shutdown is the backstop if the host stops reading."""
-SPEED_MARGIN = 0.9
-"""Fraction of the RX-28's no-load speed a table may ask of a joint (the rest is for load)."""
+SPEED_MARGIN = 0.75
+"""Fraction of the RX-28's no-load speed a table may ask of a joint: the rest is for load and
+for catching up after a goal that came late (at 0.9 a servo 20 degrees behind after a host
+pause of 60 ms needs half a second to catch up; at 0.75, a fifth)."""
 SET_UP_ATTEMPTS = 3
 """Tries of each set-up exchange: one lost or garbled reply on a real bus must not stop the robot."""
 _ADDRESS = {reg.name: reg.address for reg in rx28.REGISTERS}

@@ -218,7 +218,7 @@ def test_stalled_servo_fails_on_rms() -> None:
         out[:, 20] = CENTRE_UNITS
         return out
 
-    report = _audit(stalled)
+    report = _audit(stalled, thresholds=AuditThresholds(max_error_deg=10.0))  # a 17° swing
     assert _failing(report) == ["left_hip_yaw"]
     reasons = report.joints[20].reasons
     assert any(r.startswith("rms ") and r.endswith("> 3.0°") for r in reasons), reasons
