@@ -481,11 +481,15 @@ a third of a status packet's wire time at 1 Mbps."""
 
 
 def sleep_until(deadline: float) -> None:
-    """Wait until ``deadline`` [s, monotonic]: sleep, then spin the last :data:`SPIN_S`."""
+    """Wait until ``deadline`` [s, monotonic]: sleep, then spin the last :data:`SPIN_S`.
+
+    The spin yields the CPU on every turn (``time.sleep(0)`` returns at once
+    but lets another thread or process run).
+    """
     while (remaining := deadline - time.monotonic()) > SPIN_S:
         time.sleep(remaining - SPIN_S)
     while time.monotonic() < deadline:
-        pass
+        time.sleep(0)
 
 
 def sync_write_bytes(n_servos: int, data_size: int) -> int:
