@@ -483,13 +483,14 @@ a third of a status packet's wire time at 1 Mbps."""
 def sleep_until(deadline: float) -> None:
     """Wait until ``deadline`` [s, monotonic]: sleep, then spin the last :data:`SPIN_S`.
 
-    The spin yields the CPU on every turn (``time.sleep(0)`` returns at once
-    but lets another thread or process run).
+    The spin yields the CPU on every turn (``os.sched_yield``: another thread
+    or process may run, and it returns within a microsecond when none waits;
+    ``time.sleep(0)`` would overshoot by some 30 us).
     """
     while (remaining := deadline - time.monotonic()) > SPIN_S:
         time.sleep(remaining - SPIN_S)
     while time.monotonic() < deadline:
-        time.sleep(0)
+        os.sched_yield()
 
 
 def sync_write_bytes(n_servos: int, data_size: int) -> int:
