@@ -18,23 +18,20 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import Field
 
-from pipeline import bus as zbus
 from pipeline import graph
-from pipeline.errors import PipelineError, RecordingError
-from pipeline.recording import ReadResult, read_messages
+from pipeline.errors import PipelineError
+from pipeline.report import Recorded
 from pipeline.stage import StageContext, StageSpec, assemble_inputs
 from pipeline.version import code_version
 from schemas.audit import AuditReport, AuditThresholds
-from schemas.base import FrozenModel, Payload, sha256_hex
+from schemas.base import FrozenModel, sha256_hex
 from schemas.deploy import DeployPlan, DeployResult, ServoFeedback
 from schemas.robot import LookupTable
-from schemas.service import StageIndex
 
 Outcome = Literal["reproduced", "differs", "failed"]
 
@@ -50,50 +47,6 @@ class StageReproduction(FrozenModel):
     )
     detail: str = Field(description="Why it differs or failed; the code versions when they differ")
     seconds: float = Field(description="Time the re-run took [s]")
-
-
-@dataclass
-class Recorded:
-    """A recording's artifacts: wire bytes and decoded payloads by key, indexes by stage."""
-
-    run_id: str
-    data: dict[str, bytes]
-    payloads: dict[str, Payload]
-    indexes: dict[str, StageIndex]
-    code_versions: dict[str, str]
-
-    def of(self, stage: str) -> dict[str, Payload]:
-        """``stage``'s artifacts by name (the index left out)."""
-        prefix = f"{zbus.ROOT}/{self.run_id}/{stage}/"
-        return {
-            key[len(prefix) :]: payload
-            for key, payload in self.payloads.items()
-            if key.startswith(prefix) and key != prefix + "index"
-        }
-
-
-def read_recording(path: Path) -> Recorded:
-    """Every artifact of a recording (the last message per key wins).
-
-    Raises:
-        RecordingError: The file cannot be read or holds no artifacts.
-    """
-    result = ReadResult()
-    recorded = Recorded("", {}, {}, {}, {})
-    for message in read_messages(path, result=result):
-        provenance, _ = message.split()
-        if provenance.kind != "artifact":
-            continue
-        provenance, payload = zbus.decode(message.key, message.data)
-        recorded.run_id = provenance.run_id
-        recorded.data[message.key] = bytes(message.data)
-        recorded.payloads[message.key] = payload
-        recorded.code_versions[provenance.stage] = provenance.code_version
-        if isinstance(payload, StageIndex):
-            recorded.indexes[provenance.stage] = payload
-    if not recorded.payloads:
-        raise RecordingError(path, "holds no artifacts to audit")
-    return recorded
 
 
 def reproduce_stage(spec: StageSpec, recorded: Recorded) -> StageReproduction:
@@ -195,7 +148,7 @@ def deployment(
     """The deployed table, the plan, the feedback chunks and the result; None if nothing was deployed.
 
     Raises:
-        RecordingError-like PipelineError: A plan whose table is not in the recording.
+        PipelineError: A plan whose table is not in the recording.
     """
     deployed = recorded.of("deploy")
     plan = deployed.get("plan")

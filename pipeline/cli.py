@@ -45,6 +45,10 @@ SetOpt = Annotated[
     list[str] | None,
     typer.Option("--set", help="Override a config field: section.field=value (repeatable)."),
 ]
+RecordingArg = Annotated[
+    str, typer.Argument(help="A run id (in --runs-dir), a run folder or a recording.")
+]
+RunsDirOpt = Annotated[Path, typer.Option(help="Parent folder of run folders.", file_okay=False)]
 ConfigOpt = Annotated[
     Path | None, typer.Option("--config", "-c", help="TOML configuration file.", dir_okay=False)
 ]
@@ -90,9 +94,7 @@ def run(
     run_id: Annotated[
         str | None, typer.Option("--run-id", help="Run id (default: date-time + random).")
     ] = None,
-    runs_dir: Annotated[
-        Path, typer.Option(help="Parent folder of run folders.", file_okay=False)
-    ] = Path("runs"),
+    runs_dir: RunsDirOpt = Path("runs"),
     set_: SetOpt = None,
     listen: ListenOpt = None,
     connect: ConnectOpt = None,
@@ -365,12 +367,8 @@ def recover(
 
 @app.command()
 def report(
-    run: Annotated[
-        str, typer.Argument(help="A run id (in --runs-dir), a run folder or a recording.")
-    ],
-    runs_dir: Annotated[
-        Path, typer.Option(help="Parent folder of run folders.", file_okay=False)
-    ] = Path("runs"),
+    run: RecordingArg,
+    runs_dir: RunsDirOpt = Path("runs"),
 ) -> None:
     """Write the run's report: report.html (self-contained, opens offline) and PNGs in figures/.
 
@@ -400,12 +398,8 @@ def _recording_path(run: str, runs_dir: Path) -> Path:
 
 @app.command()
 def audit(
-    run: Annotated[
-        str, typer.Argument(help="A run id (in --runs-dir), a run folder or a recording.")
-    ],
-    runs_dir: Annotated[
-        Path, typer.Option(help="Parent folder of run folders.", file_okay=False)
-    ] = Path("runs"),
+    run: RecordingArg,
+    runs_dir: RunsDirOpt = Path("runs"),
     json_path: Annotated[
         Path | None,
         typer.Option(
@@ -435,11 +429,12 @@ def audit(
 
     from pipeline import audit as au
     from pipeline.config import load_config
+    from pipeline.report import read_recording
     from stages.replay import AuditFailed, audit_table, thresholds_of
 
     path = _recording_path(run, runs_dir)
     cfg = load_config(config, tuple(set_ or ()))
-    recorded = au.read_recording(path)
+    recorded = read_recording(path)
     chosen = au.deterministic_stages(recorded, tuple(stages.split(",")) if stages else None)
     report = au.feedback_audit(recorded, thresholds_of(cfg.replay))  # type: ignore[attr-defined]
     failures: list[str] = []

@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import html
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline import bus as zbus
@@ -19,37 +20,66 @@ from pipeline.errors import RecordingError
 from pipeline.figures import Section
 from pipeline.recording import ReadResult, read_messages
 from schemas.base import Payload
+from schemas.service import StageIndex
 
 
-def artifacts_of(path: Path) -> tuple[str, dict[str, dict[str, Payload]]]:
-    """(run id, stage -> artifact name -> payload) of a recording; the last message per key wins.
+@dataclass
+class Recorded:
+    """A recording's artifacts: wire bytes and decoded payloads by key, indexes by stage."""
+
+    run_id: str
+    data: dict[str, bytes]
+    payloads: dict[str, Payload]
+    indexes: dict[str, StageIndex]
+    code_versions: dict[str, str]
+
+    @property
+    def stages(self) -> set[str]:
+        """The stages with artifacts in the recording."""
+        return set(self.code_versions)
+
+    def of(self, stage: str) -> dict[str, Payload]:
+        """``stage``'s artifacts by name (its index among them)."""
+        prefix = f"{zbus.ROOT}/{self.run_id}/{stage}/"
+        return {
+            key[len(prefix) :]: payload
+            for key, payload in self.payloads.items()
+            if key.startswith(prefix)
+        }
+
+
+def read_recording(path: Path) -> Recorded:
+    """Every artifact of a recording (the last message per key wins).
 
     Raises:
         RecordingError: The file cannot be read or holds no artifacts.
     """
     result = ReadResult()
-    found: dict[str, dict[str, Payload]] = {}
-    run_id = ""
+    recorded = Recorded("", {}, {}, {}, {})
     for message in read_messages(path, result=result):
         provenance, _ = message.split()
         if provenance.kind != "artifact":
             continue
-        _, payload = zbus.decode(message.key, message.data)
-        run_id = provenance.run_id
-        found.setdefault(provenance.stage, {})[provenance.artifact] = payload
-    if not found:
-        raise RecordingError(path, "holds no artifacts to report on")
-    return run_id, found
+        provenance, payload = zbus.decode(message.key, message.data)
+        recorded.run_id = provenance.run_id
+        recorded.data[message.key] = bytes(message.data)
+        recorded.payloads[message.key] = payload
+        recorded.code_versions[provenance.stage] = provenance.code_version
+        if isinstance(payload, StageIndex):
+            recorded.indexes[provenance.stage] = payload
+    if not recorded.payloads:
+        raise RecordingError(path, "holds no artifacts")
+    return recorded
 
 
 def build_report(recording: Path, out_dir: Path | None = None) -> Path:
     """Write ``report.html`` and its PNGs next to ``recording`` (or in ``out_dir``); return the HTML path."""
     out_dir = out_dir or recording.parent
-    run_id, found = artifacts_of(recording)
+    recorded = read_recording(recording)
     sections: list[Section] = []
     for spec in graph.specs():
-        if spec.report is not None and spec.name in found:
-            sections.append(spec.report(found[spec.name]))
+        if spec.report is not None and spec.name in recorded.stages:
+            sections.append(spec.report(recorded.of(spec.name)))
     figures_dir = out_dir / "figures"
     figures_dir.mkdir(parents=True, exist_ok=True)
     for section in sections:
@@ -59,7 +89,7 @@ def build_report(recording: Path, out_dir: Path | None = None) -> Path:
             (out_dir / "tables").mkdir(exist_ok=True)
             (out_dir / "tables" / name).write_bytes(data)
     page = out_dir / "report.html"
-    page.write_text(_html(run_id, recording, sections), encoding="utf-8")
+    page.write_text(_html(recorded.run_id, recording, sections), encoding="utf-8")
     return page
 
 

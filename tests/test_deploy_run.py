@@ -13,8 +13,8 @@ import pytest
 from support import procs
 
 from pipeline import bus as zbus
-from pipeline.audit import read_recording
 from pipeline.recording import read_messages, verify_readable
+from pipeline.report import read_recording
 from schemas.base import split_envelope
 from schemas.deploy import DeployResult, ServoFeedback
 from schemas.service import StageIndex

@@ -23,8 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from test_audit import RATE_HZ, _plan, _record, _table
 
 from pipeline import bus as zbus
-from pipeline.audit import read_recording
 from pipeline.recording import RecordingWriter, read_messages
+from pipeline.report import read_recording
 from schemas.audit import AuditThresholds
 from schemas.base import split_envelope
 from stages.deploy import goal_units_at
