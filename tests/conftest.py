@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
 from support import procs
 
+from models.cm700 import Cm700Emulator
 from models.synth import synth
 from pipeline import bus as zbus
+from pipeline.dynamixel import DynamixelBus
+
+Rig = Callable[..., tuple[Cm700Emulator, DynamixelBus]]
 
 
 @pytest.fixture(autouse=True)
@@ -47,3 +52,25 @@ def finished_run(
     )
     code, out, err = procs.finish(proc, 300)
     return runs / "t", code, out, err
+
+
+@pytest.fixture
+def rig() -> Iterator[Rig]:
+    """Start CM-700 emulators (``Cm700Emulator``'s arguments) and open a client on each one's pty.
+
+    ``rig(n_servos=26, baud=1_000_000, **kwargs) -> (emulator, bus)``; all are closed after the test.
+    """
+    opened: list[tuple[Cm700Emulator, DynamixelBus]] = []
+
+    def make(
+        n_servos: int = 26, baud: int = 1_000_000, **kwargs: object
+    ) -> tuple[Cm700Emulator, DynamixelBus]:
+        emulator = Cm700Emulator(n_servos, baud, **kwargs)  # type: ignore[arg-type]
+        bus = DynamixelBus(emulator.start(), baud)
+        opened.append((emulator, bus))
+        return emulator, bus
+
+    yield make
+    for emulator, bus in opened:
+        bus.close()
+        emulator.stop()

@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
+from conftest import Rig
 from support import procs
 
 from models import rx28
@@ -22,34 +23,18 @@ from models.cm700 import (
     THERMAL_RESISTANCE_K_PER_W,
     WINDING_RESISTANCE_OHM,
     WRONG_MODEL_NUMBER,
-    Cm700Emulator,
     Faults,
 )
 from pipeline import dynamixel as dxl
 from pipeline.dynamixel import BROADCAST_ID, DynamixelBus, ErrorFlags
 
 BAUD = 1_000_000
-Rig = Callable[..., tuple[Cm700Emulator, DynamixelBus]]
 
 
 @pytest.fixture
-def rig() -> Iterator[Rig]:
-    """Start emulators (stepped by hand unless asked) and open a client on each one's pty."""
-    opened: list[tuple[Cm700Emulator, DynamixelBus]] = []
-
-    def make(
-        n_servos: int = 26, baud: int = BAUD, **kwargs: object
-    ) -> tuple[Cm700Emulator, DynamixelBus]:
-        kwargs.setdefault("realtime", False)
-        emulator = Cm700Emulator(n_servos, baud, **kwargs)  # type: ignore[arg-type]
-        bus = DynamixelBus(emulator.start(), baud)
-        opened.append((emulator, bus))
-        return emulator, bus
-
-    yield make
-    for emulator, bus in opened:
-        bus.close()
-        emulator.stop()
+def rig(rig: Rig) -> Rig:
+    """Emulators stepped by hand (``realtime=False``) unless asked, each with a client."""
+    return functools.partial(rig, realtime=False)
 
 
 def _word(name: str, value: int) -> bytes:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import subprocess
 import time
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -85,23 +84,6 @@ def test_c_header_compiles_and_holds_the_table(tmp_path) -> None:
     assert out.split() == ["50", "26", str(table.units[0, 0]), str(table.units[-1, 25])]
 
 
-@pytest.fixture
-def emulated() -> Iterator[callable]:
-    """An emulator (in this process) and a bus on it; call with the faults wanted."""
-    made: list[tuple[Cm700Emulator, DynamixelBus]] = []
-
-    def make(faults: Faults | None = None) -> tuple[Cm700Emulator, DynamixelBus]:
-        emulator = Cm700Emulator(26, faults=faults)
-        bus = DynamixelBus(emulator.start())
-        made.append((emulator, bus))
-        return emulator, bus
-
-    yield make
-    for emulator, bus in made:
-        bus.close()
-        emulator.stop()
-
-
 def _deploy(bus: DynamixelBus, **params) -> list[ServoFeedback | DeployResult]:
     table = sine_table()
     settings = {"cycles": 1, "approach_s": 0.3, "chunk_s": 0.3, "feedback_per_tick": 26, **params}
@@ -112,9 +94,9 @@ def _deploy(bus: DynamixelBus, **params) -> list[ServoFeedback | DeployResult]:
     return list(dp.stream(bus, table, plan, chunk_s=settings["chunk_s"]))
 
 
-def test_stream_follows_the_table(emulated) -> None:
+def test_stream_follows_the_table(rig) -> None:
     """One cycle at 50 ticks/s: every tick recorded, every servo read, feedback near the goal."""
-    _, bus = emulated()
+    _, bus = rig()
     out = _deploy(bus)
     result = out[-1]
     assert isinstance(result, DeployResult) and result.stop_reason == "completed"
@@ -140,23 +122,23 @@ def test_stream_follows_the_table(emulated) -> None:
         (Faults(overheating=frozenset({4})), "servo 4 (spine_04) reports overheating"),
     ],
 )
-def test_faults_before_streaming_are_named(emulated, faults: Faults, message: str) -> None:
+def test_faults_before_streaming_are_named(rig, faults: Faults, message: str) -> None:
     """Each emulator fault that shows before streaming stops deploy with the servo named."""
-    _, bus = emulated(faults)
+    _, bus = rig(faults=faults)
     with pytest.raises(dp.DeployError, match=message.replace("(", r"\(").replace(")", r"\)")):
         _deploy(bus)
 
 
-def test_stalled_servo_stops_the_approach(emulated) -> None:
+def test_stalled_servo_stops_the_approach(rig) -> None:
     """A blocked joint (overload fault) raises the overload bit while moving to the first row."""
-    _, bus = emulated(Faults(overloaded=frozenset({12})))
+    _, bus = rig(faults=Faults(overloaded=frozenset({12})))
     with pytest.raises(dp.DeployError, match=r"servo 12 \(left_shoulder_roll\) reports overload"):
         _deploy(bus, approach_s=1.2)
 
 
-def test_lost_replies_mid_stream_are_tolerated(emulated) -> None:
+def test_lost_replies_mid_stream_are_tolerated(rig) -> None:
     """A few dropped replies (set-up retries them) are recorded as timeouts; the run completes."""
-    _, bus = emulated(Faults(drop_probability=0.003, seed=1))
+    _, bus = rig(faults=Faults(drop_probability=0.003, seed=1))
     out = _deploy(bus)
     result = out[-1]
     assert result.stop_reason == "completed" and result.timeouts >= 1
@@ -185,9 +167,9 @@ def _until_stopped(items, at_chunk: int, fault) -> list[ServoFeedback | DeployRe
     return out
 
 
-def test_servo_unplugged_mid_stream_stops_and_keeps_every_tick(emulated) -> None:
+def test_servo_unplugged_mid_stream_stops_and_keeps_every_tick(rig) -> None:
     """Servo 8 leaves the bus mid-stream: 3 reads unanswered, deploy stops naming it."""
-    emulator, bus = emulated()
+    emulator, bus = rig()
     out = _until_stopped(_streaming(emulator, bus), 1, lambda: emulator.servos.pop(8))
     error, result = out[-1], out[-2]
     assert "servo 8 (spine_08): no answer to 3 feedback reads in a row" in str(error)
@@ -197,9 +179,9 @@ def test_servo_unplugged_mid_stream_stops_and_keeps_every_tick(emulated) -> None
     assert (np.concatenate([c.read_status for c in chunks])[:, 8] == READ_TIMEOUT).sum() == 3
 
 
-def test_error_bit_mid_stream_stops_and_keeps_every_tick(emulated) -> None:
+def test_error_bit_mid_stream_stops_and_keeps_every_tick(rig) -> None:
     """A servo overheating mid-stream: deploy stops, says which and why, every tick is yielded."""
-    emulator, bus = emulated()
+    emulator, bus = rig()
 
     def overheat() -> None:
         servo = emulator.servo(6)
@@ -216,34 +198,34 @@ def test_error_bit_mid_stream_stops_and_keeps_every_tick(emulated) -> None:
     assert 0 < result.cycles_completed < 2
 
 
-def test_temperature_limit_stops_streaming(emulated) -> None:
+def test_temperature_limit_stops_streaming(rig) -> None:
     """Servos at 30 degC against a 29 degC limit: the first reading stops deploy, named."""
-    _, bus = emulated()
+    _, bus = rig()
     with pytest.raises(dp.DeployStopped, match=r"servo 0 \(neck\) is at 30 degC, above the 29"):
         _deploy(bus, temperature_limit_c=29.0)
 
 
-def test_supply_outside_the_range_stops(emulated) -> None:
+def test_supply_outside_the_range_stops(rig) -> None:
     """A 12 V supply against a 12.5..16 V range: the servos flag it themselves once the limits
     are written, and deploy stops before streaming, naming the bit."""
-    _, bus = emulated()
+    _, bus = rig()
     with pytest.raises(dp.DeployError, match=r"servo 0 \(neck\) reports input voltage"):
         _deploy(bus, voltage_range_v=(12.5, 16.0))
 
 
-def test_release_switches_the_torque_off(emulated) -> None:
+def test_release_switches_the_torque_off(rig) -> None:
     """on_stop = release: after the last cycle every servo's torque is off (free running)."""
-    emulator, bus = emulated()
+    emulator, bus = rig()
     result = _deploy(bus, on_stop="release")[-1]
     assert result.torque_after == "release"  # read back from every servo
     assert [emulator.servo(i).get("torque_enable") for i in range(26)] == [0] * 26
-    held = _deploy(emulated()[1])[-1]
+    held = _deploy(rig()[1])[-1]
     assert held.torque_after == "hold"
 
 
-def test_release_not_confirmed_is_said(emulated) -> None:
+def test_release_not_confirmed_is_said(rig) -> None:
     """A servo gone from the bus cannot confirm its release: the torque is 'unknown', named."""
-    emulator, bus = emulated()
+    emulator, bus = rig()
     items = _streaming(emulator, bus, on_stop="release")
     out = _until_stopped(items, 1, lambda: emulator.servos.pop(8))
     result = out[-2]
@@ -252,13 +234,13 @@ def test_release_not_confirmed_is_said(emulated) -> None:
     assert emulator.servo(7).get("torque_enable") == 0
 
 
-def test_a_stalled_host_skips_ticks_instead_of_bursting(emulated) -> None:
+def test_a_stalled_host_skips_ticks_instead_of_bursting(rig) -> None:
     """The host stalls 0.2 s at every chunk: the slots that passed are skipped, so no tick is
     ever more than about one period late, and the audit counts the skipped ones."""
     from schemas.audit import AuditThresholds
     from stages.replay import audit_feedback
 
-    _, bus = emulated()
+    _, bus = rig()
     table = sine_table()
     plan = dp.make_plan(table, "ab" * 32, dp.DeployParams(cycles=1, approach_s=0.3))
     dp.check_servos(bus, list(range(26)), plan.joint_names)
