@@ -48,6 +48,15 @@ class StageReproduction(FrozenModel):
     detail: str = Field(description="Why it differs or failed; the code versions when they differ")
     seconds: float = Field(description="Time the re-run took [s]")
 
+    def line(self) -> str:
+        """One line for the terminal: stage, outcome, artifacts, time, what differs and why."""
+        shown = ", ".join(self.differing[:4]) + (", …" if len(self.differing) > 4 else "")
+        return (
+            f"  {self.stage:<10} {self.outcome:<11} {self.outputs:3d} artifacts  {self.seconds:6.1f} s"
+            + (f" ({shown})" if self.differing else "")
+            + (f"  {self.detail}" if self.detail else "")
+        )
+
 
 def reproduce_stage(spec: StageSpec, recorded: Recorded) -> StageReproduction:
     """Run ``spec`` on its recorded inputs and params; compare its outputs' hashes."""

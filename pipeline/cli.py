@@ -456,16 +456,7 @@ def audit(
         out.print("re-running the deterministic stages on their recorded inputs:")
         reproductions = au.reproduce(recorded, chosen)
         for r in reproductions:
-            differing = (
-                f" ({', '.join(r.differing[:4])}{', …' if len(r.differing) > 4 else ''})"
-                if r.differing
-                else ""
-            )
-            print(
-                f"  {r.stage:<10} {r.outcome:<11} {r.outputs:3d} artifacts  {r.seconds:6.1f} s"
-                f"{differing}{'  ' + r.detail if r.detail else ''}",
-                flush=True,
-            )
+            print(r.line(), flush=True)
         bad = [r.stage for r in reproductions if r.outcome != "reproduced"]
         if bad:
             failures.append(f"not reproduced: {', '.join(bad)}")

@@ -409,47 +409,52 @@ def _retried(call: Callable[[], _T]) -> _T:
     return call()
 
 
+def _servo_problem(bus: DynamixelBus, servo_id: int) -> tuple[str, str] | None:
+    """What one PING (and model read) says is wrong with a servo: (kind, detail), or None."""
+    try:
+        model = bus.ping(servo_id)
+    except BadPacket as exc:
+        return "garbled", f": {exc.problem}"
+    except DynamixelError as exc:
+        return "failing", f": {exc.message}"
+    if model is None:
+        return "missing", ""
+    if model != rx28.MODEL_NUMBER:
+        return "wrong", f" is model {model}"
+    return None
+
+
+_PROBLEMS = {
+    "missing": ("servos {} do not answer", ", "),
+    "wrong": (f"not RX-28 (model {rx28.MODEL_NUMBER}): {{}}", "; "),
+    "garbled": ("corrupted answers from {}", "; "),
+    "failing": ("errors from {}", "; "),
+}
+"""How each kind of servo problem is told, and how its servos are joined."""
+
+
 def check_servos(bus: DynamixelBus, ids: Sequence[int], names: Sequence[str]) -> None:
     """PING every servo and read its model number; one error listing every problem.
 
-    A servo gets :data:`SET_UP_ATTEMPTS` tries.
+    A servo gets :data:`SET_UP_ATTEMPTS` tries (a wrong model needs only one).
 
     Raises:
         DeployError: Servos that do not answer, answer garbage, or are not RX-28s.
     """
-    missing: list[str] = []
-    garbled: list[str] = []
-    failing: list[str] = []
-    wrong: list[str] = []
+    found: dict[str, list[str]] = {kind: [] for kind in _PROBLEMS}
     for servo_id, name in zip(ids, names, strict=True):
-        label = f"{servo_id} ({name})"
-        for attempt in range(SET_UP_ATTEMPTS):
-            try:
-                model = bus.ping(servo_id)
-            except BadPacket as exc:
-                problem: tuple[list[str], str] | None = (garbled, f"{label}: {exc.problem}")
-            except DynamixelError as exc:
-                problem = (failing, f"{label}: {exc.message}")
-            else:
-                if model is None:
-                    problem = (missing, label)
-                elif model != rx28.MODEL_NUMBER:
-                    problem = (wrong, f"{label} is model {model}")
-                else:
-                    problem = None
-            if problem is None or problem[0] is wrong or attempt == SET_UP_ATTEMPTS - 1:
+        for _ in range(SET_UP_ATTEMPTS):
+            problem = _servo_problem(bus, servo_id)
+            if problem is None or problem[0] == "wrong":
                 break
         if problem is not None:
-            problem[0].append(problem[1])
-    problems = []
-    if missing:
-        problems.append(f"servos {', '.join(missing)} do not answer")
-    if wrong:
-        problems.append(f"not RX-28 (model {rx28.MODEL_NUMBER}): {'; '.join(wrong)}")
-    if garbled:
-        problems.append(f"corrupted answers from {'; '.join(garbled)}")
-    if failing:
-        problems.append(f"errors from {'; '.join(failing)}")
+            kind, detail = problem
+            found[kind].append(f"{servo_id} ({name}){detail}")
+    problems = [
+        text.format(joiner.join(found[kind]))
+        for kind, (text, joiner) in _PROBLEMS.items()
+        if found[kind]
+    ]
     if problems:
         raise DeployError(
             f"{bus.url}: " + "; ".join(problems),
